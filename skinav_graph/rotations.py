@@ -1,0 +1,144 @@
+"""SO(3) helpers shared by the simulator, both solvers and the evaluation.
+
+Conventions: ``R_nb`` maps body-frame vectors to the navigation frame (v_n = R_nb @ v_b). Euler angles are
+roll, pitch, heading (yaw) in the aerospace ZYX sequence: R_nb = Rz(heading) @ Ry(pitch) @ Rx(roll).
+Quaternions are scalar-first ``wxyz`` in our arrays; scipy and Rerun use ``xyzw`` and we convert at the edge.
+
+Functions accept a single 3-vector / 3x3 matrix or a stack (..., 3) / (..., 3, 3).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+_SMALL_ANGLE = 1e-8
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix: skew(a) @ b == cross(a, b). Works on (3,) or (..., 3)."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1] = -v[..., 2]
+    out[..., 0, 2] = v[..., 1]
+    out[..., 1, 0] = v[..., 2]
+    out[..., 1, 2] = -v[..., 0]
+    out[..., 2, 0] = -v[..., 1]
+    out[..., 2, 1] = v[..., 0]
+    return out
+
+
+def exp_so3(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (Rodrigues), batched."""
+    return Rotation.from_rotvec(np.asarray(rotvec, dtype=float)).as_matrix()
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors; np.cross costs ~50 µs of axis handling per call in hot loops."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def exp_so3_single(theta: np.ndarray) -> np.ndarray:
+    """Rodrigues for one rotation vector, ~10x faster than :func:`exp_so3` for hot loops."""
+    x, y, z = float(theta[0]), float(theta[1]), float(theta[2])
+    a2 = x * x + y * y + z * z
+    if a2 < 1e-12:
+        c1, c2 = 1.0 - a2 / 6.0, 0.5 - a2 / 24.0
+    else:
+        a = math.sqrt(a2)
+        c1, c2 = math.sin(a) / a, (1.0 - math.cos(a)) / a2
+    return np.array([[1.0 - c2 * (y * y + z * z), -c1 * z + c2 * x * y, c1 * y + c2 * x * z],
+                     [c1 * z + c2 * x * y, 1.0 - c2 * (x * x + z * z), -c1 * x + c2 * y * z],
+                     [-c1 * y + c2 * x * z, c1 * x + c2 * y * z, 1.0 - c2 * (x * x + y * y)]])
+
+
+def left_jacobian_so3_single(theta: np.ndarray) -> np.ndarray:
+    """J(θ) of :func:`left_jacobian_so3` for one rotation vector, for hot loops."""
+    x, y, z = float(theta[0]), float(theta[1]), float(theta[2])
+    a2 = x * x + y * y + z * z
+    if a2 < 1e-8:
+        c1, c2 = 0.5 - a2 / 24.0, 1.0 / 6.0 - a2 / 120.0
+    else:
+        a = math.sqrt(a2)
+        c1, c2 = (1.0 - math.cos(a)) / a2, (a - math.sin(a)) / (a2 * a)
+    return np.array([[1.0 - c2 * (y * y + z * z), -c1 * z + c2 * x * y, c1 * y + c2 * x * z],
+                     [c1 * z + c2 * x * y, 1.0 - c2 * (x * x + z * z), -c1 * x + c2 * y * z],
+                     [-c1 * y + c2 * x * z, c1 * x + c2 * y * z, 1.0 - c2 * (x * x + y * y)]])
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix, batched."""
+    return Rotation.from_matrix(np.asarray(R, dtype=float)).as_rotvec()
+
+
+def left_jacobian_so3(rotvec: np.ndarray) -> np.ndarray:
+    """J(θ) = ∫₀¹ Exp(sθ) ds, batched.
+
+    With a constant body rate ω and a constant body specific force f over an interval dt, the velocity
+    increment in the body frame at the start of the interval is J(ω dt) f dt; this is the exact
+    "sculling" rotation of the specific force across the interval.
+    """
+    th = np.asarray(rotvec, dtype=float)
+    a = np.linalg.norm(th, axis=-1)[..., None, None]
+    K = skew(th)
+    K2 = K @ K
+    small = a < 1e-4
+    a_safe = np.where(small, 1.0, a)
+    c1 = np.where(small, 0.5 - a**2 / 24.0, (1.0 - np.cos(a_safe)) / a_safe**2)
+    c2 = np.where(small, 1.0 / 6.0 - a**2 / 120.0, (a_safe - np.sin(a_safe)) / a_safe**3)
+    return np.eye(3) + c1 * K + c2 * K2
+
+
+def euler_from_R(R_nb: np.ndarray) -> np.ndarray:
+    """(roll, pitch, heading) in radians from R_nb, batched; heading in (-π, π]."""
+    R = np.asarray(R_nb, dtype=float)
+    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    pitch = -np.arcsin(np.clip(R[..., 2, 0], -1.0, 1.0))
+    heading = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    return np.stack([roll, pitch, heading], axis=-1)
+
+
+def R_from_euler(rph: np.ndarray) -> np.ndarray:
+    """R_nb from (roll, pitch, heading) in radians, batched."""
+    rph = np.asarray(rph, dtype=float)
+    cr, sr = np.cos(rph[..., 0]), np.sin(rph[..., 0])
+    cp, sp = np.cos(rph[..., 1]), np.sin(rph[..., 1])
+    cy, sy = np.cos(rph[..., 2]), np.sin(rph[..., 2])
+    R = np.empty(rph.shape[:-1] + (3, 3))
+    R[..., 0, 0] = cy * cp
+    R[..., 0, 1] = cy * sp * sr - sy * cr
+    R[..., 0, 2] = cy * sp * cr + sy * sr
+    R[..., 1, 0] = sy * cp
+    R[..., 1, 1] = sy * sp * sr + cy * cr
+    R[..., 1, 2] = sy * sp * cr - cy * sr
+    R[..., 2, 0] = -sp
+    R[..., 2, 1] = cp * sr
+    R[..., 2, 2] = cp * cr
+    return R
+
+
+def quat_wxyz_from_R(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) with w >= 0 from rotation matrices, batched."""
+    xyzw = Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat()
+    wxyz = np.concatenate([xyzw[..., 3:4], xyzw[..., :3]], axis=-1)
+    return np.where(wxyz[..., :1] < 0, -wxyz, wxyz)
+
+
+def R_from_quat_wxyz(q_wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrices from (w, x, y, z) quaternions (normalised here), batched."""
+    q = np.asarray(q_wxyz, dtype=float)
+    xyzw = np.concatenate([q[..., 1:4], q[..., :1]], axis=-1)
+    return Rotation.from_quat(xyzw).as_matrix()
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Wrap radians to (-π, π]."""
+    a = np.asarray(a, dtype=float)
+    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
+    return np.where(w == -np.pi, np.pi, w)
+
+
+def attitude_error_n(R_nb_est: np.ndarray, R_nb_true: np.ndarray) -> np.ndarray:
+    """Small-angle attitude error φ_n with R_true = Exp(φ_n) R_est (the convention of our covariances)."""
+    return log_so3(np.asarray(R_nb_true) @ np.swapaxes(np.asarray(R_nb_est), -1, -2))
