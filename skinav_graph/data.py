@@ -139,6 +139,31 @@ class MagSamples:
         return _all_close(self, other, ("t_s", "field_b_uT"), **tol)
 
 
+@dataclass(frozen=True, eq=False)
+class MagCalibration:
+    """Hard- and soft-iron calibration of a magnetometer: calibrated = soft_iron @ (raw - hard_iron_uT).
+
+    The paper corrects these before the filter; what the calibration misses is left to the solvers'
+    disturbance state d_m (Eq. 3).
+    """
+
+    hard_iron_uT: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    soft_iron: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hard_iron_uT", _array("hard_iron_uT", "MagCalibration", self.hard_iron_uT, (3,)))
+        S = _array("soft_iron", "MagCalibration", self.soft_iron, (3, 3))
+        if abs(np.linalg.det(S)) < 1e-6:
+            raise DataError("MagCalibration.soft_iron: matrix is singular")
+        object.__setattr__(self, "soft_iron", S)
+
+    def apply(self, mag: "MagSamples") -> "MagSamples":
+        return MagSamples(mag.t_s, (mag.field_b_uT - self.hard_iron_uT) @ self.soft_iron.T)
+
+    def equals(self, other: "MagCalibration", **tol) -> bool:
+        return _all_close(self, other, ("hard_iron_uT", "soft_iron"), **tol)
+
+
 # RTKLIB quality flags, which every reader maps to.
 QUALITY_FIX, QUALITY_FLOAT, QUALITY_SBAS, QUALITY_DGPS, QUALITY_SINGLE, QUALITY_PPP = 1, 2, 3, 4, 5, 6
 QUALITY_NAMES = {1: "fix", 2: "float", 3: "sbas", 4: "dgps", 5: "single", 6: "ppp"}
@@ -353,6 +378,7 @@ class Run:
     gnss_model: GnssErrorModel
     mag: MagSamples | None = None
     mag_model: MagErrorModel | None = None
+    mag_calibration: MagCalibration | None = None
     lever_arm_b_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     R_body_imu: np.ndarray = field(default_factory=lambda: np.eye(3))
     reference: Trajectory | None = None
@@ -382,9 +408,13 @@ class Run:
 
     @cached_property
     def mag_b(self) -> MagSamples | None:
-        if self.mag is None or np.array_equal(self.R_body_imu, np.eye(3)):
-            return self.mag
-        return self.mag.rotated(self.R_body_imu)
+        """Calibrated magnetometer samples in the body frame."""
+        if self.mag is None:
+            return None
+        mag = self.mag if self.mag_calibration is None else self.mag_calibration.apply(self.mag)
+        if np.array_equal(self.R_body_imu, np.eye(3)):
+            return mag
+        return mag.rotated(self.R_body_imu)
 
     @cached_property
     def gnss_pos_n(self) -> np.ndarray:
@@ -402,6 +432,7 @@ class Run:
                 and self.gnss.equals(other.gnss, **tol) and eq_opt(self.mag, other.mag)
                 and self.imu_model == other.imu_model and self.gnss_model == other.gnss_model
                 and self.mag_model == other.mag_model
+                and eq_opt(self.mag_calibration, other.mag_calibration)
                 and np.allclose(self.lever_arm_b_m, other.lever_arm_b_m, **tol)
                 and np.allclose(self.R_body_imu, other.R_body_imu, **tol)
                 and eq_opt(self.reference, other.reference) and eq_opt(self.gates, other.gates)

@@ -1,0 +1,83 @@
+"""What a solver returns: named trajectories, the measurement innovations and run statistics.
+
+Every solver (``ekf_rts``, ``graph_batch``, ``graph_isam2``, ...) is a function ``Run -> SolverOutput``;
+nothing downstream (evaluation, files, reports, Rerun) knows which solver made it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .data import Trajectory, _array, _times
+from .errors import DataError
+
+# Measurement kinds that solvers report innovations for.
+INNOVATION_KINDS = ("gnss_pos", "gnss_vel", "mag", "zupt")
+
+
+@dataclass(frozen=True, eq=False)
+class Innovations:
+    """Innovations (measured − predicted) of one measurement kind, with their predicted 1-sigma.
+
+    For a filter ``sigma`` is sqrt(diag(S)) of the innovation covariance and ``nis`` is νᵀS⁻¹ν; for a
+    smoother they are the post-fit residuals and their whitened squared norm. ``accepted`` is False where
+    a gate rejected the measurement (rejected measurements are recorded, never dropped silently).
+    Components are in the n frame (N, E, D) for GNSS and the body frame for the magnetometer.
+    """
+
+    kind: str
+    t_s: np.ndarray
+    residual: np.ndarray     # (M, k)
+    sigma: np.ndarray        # (M, k)
+    nis: np.ndarray          # (M,)
+    accepted: np.ndarray     # (M,) bool
+
+    def __post_init__(self) -> None:
+        if self.kind not in INNOVATION_KINDS:
+            raise DataError(f"Innovations.kind: expected one of {INNOVATION_KINDS}, got {self.kind!r}")
+        o = f"Innovations[{self.kind}]"
+        object.__setattr__(self, "t_s", _array("t_s", o, self.t_s, (-1,)))
+        object.__setattr__(self, "residual", _array("residual", o, self.residual, (-1, None)))
+        object.__setattr__(self, "sigma", _array("sigma", o, self.sigma, (-1, None)))
+        object.__setattr__(self, "nis", _array("nis", o, self.nis, (-1,)))
+        object.__setattr__(self, "accepted", _array("accepted", o, self.accepted, (-1,), dtype=bool))
+        n = len(self.t_s)
+        for name in ("residual", "sigma", "nis", "accepted"):
+            if getattr(self, name).shape[0] != n:
+                raise DataError(f"{o}.{name}: {getattr(self, name).shape[0]} rows but t_s has {n}")
+        if self.residual.shape != self.sigma.shape:
+            raise DataError(f"{o}: residual {self.residual.shape} and sigma {self.sigma.shape} differ in shape")
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+@dataclass(frozen=True, eq=False)
+class SolverOutput:
+    """One solver's result. ``solutions`` maps names that appear in metrics.json (e.g. ``ekf_forward``,
+    ``ekf_rts``) to full-rate trajectories; ``final`` names the solver's best one."""
+
+    solver: str
+    solutions: dict[str, Trajectory]
+    final: str
+    innovations: tuple[Innovations, ...] = ()
+    timings_s: dict[str, float] = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.final not in self.solutions:
+            raise DataError(f"SolverOutput: final solution {self.final!r} is not among {list(self.solutions)}")
+
+    @property
+    def trajectory(self) -> Trajectory:
+        return self.solutions[self.final]
+
+    def innovations_of(self, kind: str) -> Innovations | None:
+        for inn in self.innovations:
+            if inn.kind == kind:
+                return inn
+        return None
+
+
+__all__ = ["Innovations", "SolverOutput", "INNOVATION_KINDS", "_times"]
