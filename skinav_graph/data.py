@@ -367,7 +367,8 @@ class Run:
     ``imu`` and ``mag`` are in the *sensor* axes as recorded; ``R_body_imu`` maps them to the body frame
     (use :attr:`imu_b` / :attr:`mag_b`). ``lever_arm_b_m`` is the GNSS antenna position relative to the IMU,
     in the body frame. ``gnss`` holds the fixes the solvers may use; fixes withheld by outage windows are in
-    ``gnss_withheld`` for evaluation. ``motion_start_s`` is the end of the static phase where known.
+    ``gnss_withheld`` for evaluation. ``motion_start_s`` is the end of the static phase and ``motion_end_s`` the final stop, where known; the
+    evaluation scores the motion part between them.
     """
 
     name: str
@@ -386,6 +387,7 @@ class Run:
     outages: tuple[OutageWindow, ...] = ()
     gnss_withheld: GnssFixes | None = None
     motion_start_s: float | None = None
+    motion_end_s: float | None = None
     date: Any = None                      # datetime.date of the run (for the magnetic reference field)
     metadata: dict = field(default_factory=dict)
 
@@ -437,7 +439,8 @@ class Run:
                 and np.allclose(self.R_body_imu, other.R_body_imu, **tol)
                 and eq_opt(self.reference, other.reference) and eq_opt(self.gates, other.gates)
                 and self.outages == other.outages and eq_opt(self.gnss_withheld, other.gnss_withheld)
-                and self.motion_start_s == other.motion_start_s and self.date == other.date)
+                and self.motion_start_s == other.motion_start_s and self.motion_end_s == other.motion_end_s
+                and self.date == other.date)
 
 
 def _all_close(a, b, names, rtol: float = 0.0, atol: float = 0.0) -> bool:
