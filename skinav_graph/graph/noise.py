@@ -1,0 +1,78 @@
+"""Noise models, robust kernels and the linear (exact) factors of the graph."""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from .settings import RobustSettings
+
+# Keys: keyframe states, GNSS lever arm / antenna (per fix), magnetometer disturbance (per grid cell).
+X = gtsam.symbol_shorthand.X
+V = gtsam.symbol_shorthand.V
+B = gtsam.symbol_shorthand.B
+
+
+def L(i: int) -> int:
+    return gtsam.symbol("l", int(i))
+
+
+def Z(i: int) -> int:
+    return gtsam.symbol("z", int(i))
+
+
+def D(j: int) -> int:
+    return gtsam.symbol("d", int(j))
+
+
+def diagonal(sigmas) -> gtsam.noiseModel.Diagonal:
+    return gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, float))
+
+
+def gaussian(cov: np.ndarray) -> gtsam.noiseModel.Base:
+    cov = 0.5 * (np.asarray(cov, float) + np.asarray(cov, float).T)
+    return gtsam.noiseModel.Gaussian.Covariance(cov)
+
+
+def mestimator(rs: RobustSettings):
+    """The GTSAM m-estimator of a robust setting, or None. GTSAM applies it to the norm of the whole whitened
+    residual vector, so ``threshold`` is a Mahalanobis distance."""
+    if rs.kernel == "huber":
+        return gtsam.noiseModel.mEstimator.Huber.Create(rs.threshold)
+    if rs.kernel == "cauchy":
+        return gtsam.noiseModel.mEstimator.Cauchy.Create(rs.threshold)
+    return None
+
+
+def robust(base: gtsam.noiseModel.Base, rs: RobustSettings) -> gtsam.noiseModel.Base:
+    m = mestimator(rs)
+    return base if m is None else gtsam.noiseModel.Robust.Create(m, base)
+
+
+def robust_weight(distance: np.ndarray, rs: RobustSettings) -> np.ndarray:
+    """IRLS weight ρ'(d)/d of the kernel at Mahalanobis distances ``distance`` (1 for 'none')."""
+    d = np.abs(np.asarray(distance, float))
+    k = rs.threshold
+    if rs.kernel == "huber":
+        return np.where(d <= k, 1.0, k / np.maximum(d, 1e-300))
+    if rs.kernel == "cauchy":
+        return 1.0 / (1.0 + (d / k) ** 2)
+    return np.ones_like(d)
+
+
+def linear_factor(blocks: list[tuple[int, np.ndarray]], rhs: np.ndarray, sigmas: np.ndarray,
+                  linpoint: gtsam.Values) -> gtsam.LinearContainerFactor:
+    """A linear factor ‖Σ A_i δx_i − rhs‖² in the tangent spaces at ``linpoint`` as a nonlinear factor.
+
+    Exact for vector-space variables (points, vectors, biases) with any linearization point, because their
+    local coordinates are plain differences; for poses it is the first-order model around ``linpoint``.
+    """
+    model = diagonal(sigmas)
+    args = []
+    for key, A in blocks:
+        args += [key, np.asarray(A, float)]
+    jf = gtsam.JacobianFactor(*args, np.asarray(rhs, float), model)
+    return gtsam.LinearContainerFactor(jf, linpoint)
+
+
+__all__ = ["X", "V", "B", "L", "Z", "D", "diagonal", "gaussian", "mestimator", "robust", "robust_weight",
+           "linear_factor"]

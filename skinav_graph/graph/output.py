@@ -1,0 +1,181 @@
+"""From optimized keyframes to the full-rate trajectory, its covariance and the post-fit residuals.
+
+States between keyframes are propagated from the preceding keyframe with its estimated bias, by the same
+exact piecewise-constant integration as the preintegration (:mod:`skinav_graph.graph.motion`); the small
+mismatch at the next keyframe (the IMU factor's residual) is spread linearly over the interval so the
+trajectory is continuous. The covariance at a keyframe is its joint marginal (pose, velocity, bias),
+converted from GTSAM's tangent spaces to the cov_nav convention, and between keyframes it is propagated
+forward with the error-state model of the strapdown (position, velocity, φ_n, accelerometer and gyro bias)
+and the IMU noise; this ignores the information of the next keyframe, so it is slightly conservative in the
+middle of an interval.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..data import Trajectory
+from ..rotations import exp_so3, log_so3, quat_wxyz_from_R, skew
+from ..sensors import random_walk_density
+from ..solution import Innovations
+from .model import GraphModel, KeyframeStates, MagBlocks
+from .motion import piece_motion
+from .noise import robust_weight
+
+
+def gtsam_to_nav(R_nb: np.ndarray) -> np.ndarray:
+    """(K, 15, 15) Jacobians from GTSAM's (θ_b, δp_b, δv_n, δb_a, δb_g) to (δp_n, δv_n, φ_n, δb_a, δb_g)."""
+    K = R_nb.shape[0]
+    T = np.zeros((K, 15, 15))
+    T[:, 0:3, 3:6] = R_nb
+    T[:, 3:6, 6:9] = np.eye(3)
+    T[:, 6:9, 0:3] = R_nb
+    T[:, 9:15, 9:15] = np.eye(6)
+    return T
+
+
+def full_rate(model: GraphModel, st: KeyframeStates, cov_gtsam: np.ndarray | None) -> Trajectory:
+    """Trajectory at every IMU sample from keyframe states and (optionally) their (K, 15, 15) joint marginals
+    in GTSAM's ordering [X(k) (rotation, translation), V(k), B(k) (accel, gyro)]."""
+    kf = model.kf
+    imu = model.imu
+    K = len(kf)
+    n = len(imu)
+    nint = K - 1
+    mo = piece_motion(kf, imu.specific_force_b, imu.angular_rate_b, st.accel_bias_b[:-1], st.gyro_bias_b[:-1])
+    iv = model.interval_of_piece
+    tau = mo.tau_s
+    g = model.gravity_n[iv]
+    w_ie = model.omega_ie_n
+    Ri = st.R_nb[iv]
+    vi = st.vel_n[iv]
+    pi = st.pos_n[iv]
+    cor = np.cross(np.broadcast_to(w_ie, vi.shape), vi)
+    R = exp_so3(-w_ie[None, :] * tau[:, None]) @ Ri @ mo.dR
+    v = vi + g * tau[:, None] - 2.0 * cor * tau[:, None] + np.einsum("pij,pj->pi", Ri, mo.dv_b)
+    p = pi + vi * tau[:, None] + 0.5 * g * (tau**2)[:, None] - cor * (tau**2)[:, None] + np.einsum("pij,pj->pi", Ri, mo.dp_b)
+
+    # Spread the closure mismatch at the next keyframe linearly over the interval.
+    last = kf.piece_start[1:] - 1
+    dt_int = np.diff(kf.t_s)
+    d_p = st.pos_n[1:] - p[last]
+    d_v = st.vel_n[1:] - v[last]
+    d_phi = log_so3(st.R_nb[1:] @ np.swapaxes(R[last], 1, 2))
+    frac = (tau / dt_int[iv])[:, None]
+    p = p + frac * d_p[iv]
+    v = v + frac * d_v[iv]
+    R = exp_so3(frac * d_phi[iv]) @ R
+
+    sel = np.flatnonzero(kf.piece_end_is_sample)
+    idx = kf.piece_sample[sel]
+    pos = np.empty((n, 3))
+    vel = np.empty((n, 3))
+    Rs = np.empty((n, 3, 3))
+    ba = np.empty((n, 3))
+    bg = np.empty((n, 3))
+    pos[0], vel[0], Rs[0] = st.pos_n[0], st.vel_n[0], st.R_nb[0]
+    ba[0], bg[0] = st.accel_bias_b[0], st.gyro_bias_b[0]
+    pos[idx], vel[idx], Rs[idx] = p[sel], v[sel], R[sel]
+    ba[idx], bg[idx] = st.accel_bias_b[iv[sel]], st.gyro_bias_b[iv[sel]]
+
+    cov = sig_b = None
+    if cov_gtsam is not None:
+        T = gtsam_to_nav(st.R_nb)
+        P_kf = T @ cov_gtsam @ np.swapaxes(T, 1, 2)
+        P_piece = _propagate_cov(model, st, mo, P_kf)
+        cov = np.empty((n, 9, 9))
+        cov[0] = P_kf[0, :9, :9]
+        cov[idx] = P_piece[sel, :9, :9]
+        var_b = np.empty((n, 6))
+        var_b[0] = np.diagonal(P_kf[0, 9:, 9:])
+        var_b[idx] = np.diagonal(P_piece[sel, 9:, 9:], axis1=1, axis2=2)
+        sig_b = np.sqrt(np.maximum(var_b, 0.0))
+        cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    return Trajectory(t_s=imu.t_s, pos_n=pos, vel_n=vel, quat_nb_wxyz=quat_wxyz_from_R(Rs), cov_nav=cov,
+                      accel_bias_b=ba, gyro_bias_b=bg, sigma_bias=sig_b)
+
+
+def _propagate_cov(model: GraphModel, st: KeyframeStates, mo, P_kf: np.ndarray) -> np.ndarray:
+    """(P, 15, 15) covariance at the end of every piece, propagated from the interval's keyframe."""
+    kf = model.kf
+    nint = len(kf) - 1
+    first = kf.piece_start[:nint]
+    count = kf.piece_start[1:] - first
+    qa = model.accel_nd**2
+    qg = model.gyro_nd**2
+    qi = max(model.s.integration_sigma, 1e-9) ** 2
+    qba = random_walk_density(model.accel_bias_sigma, model.accel_bias_tau) ** 2
+    qbg = random_walk_density(model.gyro_bias_sigma, model.gyro_bias_tau) ** 2
+    out = np.empty((len(kf.piece_dt), 15, 15))
+    cur = P_kf[:nint].copy()
+    for m in range(int(count.max()) if nint else 0):
+        act = np.flatnonzero(count > m)
+        idx = first[act] + m
+        h = kf.piece_dt[idx]
+        Rn = st.R_nb[act] @ mo.dR_start[idx]              # attitude at the start of the piece
+        fn = np.einsum("kij,kj->ki", Rn, mo.f_b[idx])
+        F = np.broadcast_to(np.eye(15), (act.size, 15, 15)).copy()
+        F[:, 0:3, 3:6] += np.eye(3) * h[:, None, None]
+        F[:, 3:6, 6:9] = -skew(fn) * h[:, None, None]
+        F[:, 3:6, 9:12] = -Rn * h[:, None, None]
+        F[:, 6:9, 12:15] = -Rn * h[:, None, None]
+        Pm = F @ cur[act] @ np.swapaxes(F, 1, 2)
+        Pm[:, 0:3, 0:3] += np.eye(3) * (qi * h)[:, None, None]
+        Pm[:, 3:6, 3:6] += (Rn * qa[None, None, :]) @ np.swapaxes(Rn, 1, 2) * h[:, None, None]
+        Pm[:, 6:9, 6:9] += (Rn * qg[None, None, :]) @ np.swapaxes(Rn, 1, 2) * h[:, None, None]
+        Pm[:, 9:12, 9:12] += np.diag(qba)[None] * h[:, None, None]
+        Pm[:, 12:15, 12:15] += np.diag(qbg)[None] * h[:, None, None]
+        cur[act] = Pm
+        out[idx] = Pm
+    return out
+
+
+# ---- post-fit residuals ------------------------------------------------------------------------------------
+def _accepted(whitened: np.ndarray, rs) -> np.ndarray:
+    """A robust kernel that cut the weight below 0.1 counts as a rejection."""
+    return robust_weight(np.linalg.norm(whitened, axis=1), rs) >= 0.1
+
+
+def innovations(model: GraphModel, st: KeyframeStates, blocks: MagBlocks | None) -> tuple[Innovations, ...]:
+    """Post-fit residuals (measured − predicted) with the factor sigmas."""
+    out = []
+    fixes = model.used_fixes
+    if fixes.size:
+        k = model.kf_of_fix[fixes]
+        pred = st.pos_n[k] + np.einsum("kij,j->ki", st.R_nb[k], model.arm_b)
+        r = model.gnss_pos_n[fixes] - pred
+        sig = model.fix_sigma_total[fixes]
+        wr = r / sig
+        if model.use_gm and st.gnss_z_n is not None:
+            # the kernel sits on the white part: Z (antenna + white noise) against the predicted antenna
+            kernel_in = (st.gnss_z_n[fixes] - pred) / model.fix_sigma_white[fixes]
+        else:
+            kernel_in = wr
+        out.append(Innovations("gnss_pos", model.gnss.t_s[fixes], r, sig, np.sum(wr**2, axis=1),
+                               _accepted(kernel_in, model.s.robust_gnss_pos)))
+        hv = fixes[model.fix_has_vel[fixes]]
+        if hv.size:
+            kv = model.kf_of_fix[hv]
+            arm_v = np.array([model.antenna_rate_term(int(kk), st.R_nb[kk], st.gyro_bias_b[kk]) for kk in kv])
+            rv = model.gnss.vel_n[hv] - (st.vel_n[kv] + arm_v)
+            sv = model.fix_vel_sigma[hv]
+            wv = rv / sv
+            out.append(Innovations("gnss_vel", model.gnss.t_s[hv], rv, sv, np.sum(wv**2, axis=1),
+                                   _accepted(wv, model.s.robust_gnss_vel)))
+    if blocks is not None and len(blocks.keyframe):
+        d = st.mag_bias_b if st.mag_bias_b is not None else np.zeros((model.n_mag_cells, 3))
+        rm = np.array([model.mag_residual(q, blocks, st.R_nb[blocks.keyframe[q]], d[blocks.cell[q]])
+                       for q in range(len(blocks.keyframe))])
+        sm = np.array([model.mag_sigma(q, blocks) for q in range(len(blocks.keyframe))])
+        wm = rm / sm
+        out.append(Innovations("mag", model.kf.t_s[blocks.keyframe], rm, sm, np.sum(wm**2, axis=1),
+                               _accepted(wm, model.s.robust_mag)))
+    zk = np.flatnonzero(model.static_kf)
+    if zk.size:
+        rz = -st.vel_n[zk]
+        sz = np.full_like(rz, model.s.zupt_sigma_mps)
+        out.append(Innovations("zupt", model.kf.t_s[zk], rz, sz, np.sum((rz / sz) ** 2, axis=1),
+                               np.ones(zk.size, bool)))
+    return tuple(out)
+
+
+__all__ = ["full_rate", "innovations", "gtsam_to_nav"]
