@@ -118,6 +118,23 @@ def R_from_euler(rph: np.ndarray) -> np.ndarray:
     return R
 
 
+def euler_jacobian_phi_n(R_nb: np.ndarray) -> np.ndarray:
+    """∂(roll, pitch, heading)/∂φ_n at R_nb for the left perturbation Exp(φ_n) R_nb, batched (..., 3, 3).
+
+    φ_n is a rotation about n-frame axes, so this is the inverse of the map from Euler-angle rates to the
+    n-frame angular rate, ω_n = ψ̇ e_z + θ̇ Rz e_y + φ̇ Rz Ry e_x. Maps a φ_n covariance to an Euler-angle
+    covariance: J P Jᵀ. Singular at pitch ±90° (gimbal lock), where roll and heading are not defined.
+    """
+    rph = euler_from_R(R_nb)
+    cp, tp = np.cos(rph[..., 1]), np.tan(rph[..., 1])
+    cy, sy = np.cos(rph[..., 2]), np.sin(rph[..., 2])
+    J = np.zeros(rph.shape[:-1] + (3, 3))
+    J[..., 0, 0], J[..., 0, 1] = cy / cp, sy / cp
+    J[..., 1, 0], J[..., 1, 1] = -sy, cy
+    J[..., 2, 0], J[..., 2, 1], J[..., 2, 2] = cy * tp, sy * tp, 1.0
+    return J
+
+
 def quat_wxyz_from_R(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) with w >= 0 from rotation matrices, batched."""
     xyzw = Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat()

@@ -1,0 +1,127 @@
+"""Scoring a full-rate solution against a reference trajectory (the paper's tables of RMS and maximum PVA
+errors), with its consistency (NEES, normalized errors) from the solution's own covariance."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..data import OutageWindow, Trajectory
+from ..errors import DataError
+from ..rotations import euler_from_R
+from . import align
+from .metrics import (ERROR_KEYS, NAV_DOF, ErrorSeries, by_key, error_sigma, error_values, json_float, max_abs,
+                      nav_error_state, nees, nees_summary, norm_rms, rms)
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """Result of :func:`evaluate`.
+
+    ``errors`` covers every solution sample inside the reference span; ``in_window`` marks those scored
+    (inside the motion window). ``metrics`` is the JSON-ready dict of metrics.json (layout in :func:`evaluate`).
+    ``R_ref_sol`` is the boresight (solution body -> reference body), ``nees`` the per-sample NEES (None
+    without a covariance).
+    """
+
+    errors: ErrorSeries
+    in_window: np.ndarray
+    metrics: dict
+    R_ref_sol: np.ndarray
+    time_offset_s: float
+    nees: np.ndarray | None
+
+    @property
+    def boresight_deg(self) -> np.ndarray:
+        """Boresight roll, pitch, yaw in degrees (ZYX of R_ref_sol)."""
+        return np.degrees(euler_from_R(self.R_ref_sol))
+
+    def position_error_at(self, t_s) -> np.ndarray:
+        """(M, 3) E, N, h errors (m) interpolated at solution times ``t_s``."""
+        return self.errors.at(t_s)[:, :3]
+
+
+def _window_mask(t: np.ndarray, window: tuple[float, float] | None) -> np.ndarray:
+    if window is None:
+        return np.ones(len(t), bool)
+    t0, t1 = float(window[0]), float(window[1])
+    if not (np.isfinite(t0) and np.isfinite(t1) and t1 > t0):
+        raise DataError(f"motion window must be (start_s, end_s) with start < end, got {window}")
+    return (t >= t0) & (t <= t1)
+
+
+def evaluate(solution: Trajectory, reference: Trajectory, *, motion_window: tuple[float, float] | None = None,
+             windows: tuple[OutageWindow, ...] = (), estimate_boresight: bool = True,
+             estimate_time_offset: bool = False, max_time_offset_s: float = 0.2, interpolation: str = "cubic",
+             include_reference_covariance: bool = False) -> Evaluation:
+    """Score ``solution`` against ``reference`` (both in the same n frame).
+
+    Steps: (1) optionally estimate a constant clock offset from velocities (|offset| ≤ max_time_offset_s,
+    see :func:`align.estimate_time_offset`); (2) interpolate the reference to the solution's times inside the
+    reference span (``interpolation`` "linear" or "cubic", attitude by SLERP); (3) optionally estimate the
+    boresight over the motion window and express the solution's attitude for the reference body; (4) error
+    series and metrics over the motion window (the whole overlap when None); maxima inside ``windows``.
+
+    Note that an estimated boresight also absorbs any *constant* attitude error of the solution; score with
+    ``estimate_boresight=False`` when both trajectories are known to share the body frame (simulation).
+    ``include_reference_covariance`` adds the reference's own cov_nav (if any) to the solution's in the
+    NEES and the sigmas (independent errors).
+
+    ``metrics`` layout (stable; keys e n h in m, ve vn vd in m/s, roll pitch heading in deg)::
+
+        {"rms": {key: ..}, "max": {key: ..}, "outage_max": {key: ..} (only when windows are given),
+         "norm_rms": {key: ..}, "nees": {"mean": .., "dof": 9, "fraction_in_95": ..},
+         "boresight_deg": [roll, pitch, yaw], "time_offset_s": .., "samples": N, "window_s": [t0, t1]}
+
+    ``max`` is the maximum |error|; ``norm_rms`` the RMS of error/σ; ``nees.fraction_in_95`` the fraction of
+    samples whose NEES lies inside the two-sided 95 % χ²(9) bounds; ``window_s`` the first and last scored
+    solution time. Values are None where undefined (no covariance; no sample inside the windows).
+    """
+    offset = 0.0
+    if estimate_time_offset:
+        offset = align.estimate_time_offset(solution, reference, max_offset_s=max_time_offset_s,
+                                            window=motion_window)
+    t_query = solution.t_s - offset
+    overlap = align.overlap_mask(t_query, reference.t_s)
+    if overlap.sum() < 2:
+        raise DataError(f"solution [{solution.t_s[0]:.3f}, {solution.t_s[-1]:.3f}] s and reference "
+                        f"[{reference.t_s[0]:.3f}, {reference.t_s[-1]:.3f}] s overlap in fewer than 2 samples")
+    sol = solution.select(overlap)
+    ref = align.interpolate_trajectory(reference, t_query[overlap], method=interpolation)
+    t = sol.t_s
+    in_window = _window_mask(t, motion_window)
+    if not in_window.any():
+        raise DataError(f"no solution sample inside the reference span lies in the motion window {motion_window}")
+
+    R_ref_sol = (align.estimate_boresight(ref.R_nb[in_window], sol.R_nb[in_window]) if estimate_boresight
+                 else np.eye(3))
+    R_sol = sol.R_nb @ R_ref_sol.T
+    values = error_values(sol.pos_n, sol.vel_n, R_sol, ref.pos_n, ref.vel_n, ref.R_nb)
+
+    cov = sol.cov_nav
+    if cov is not None and include_reference_covariance and ref.cov_nav is not None:
+        cov = cov + ref.cov_nav
+    sigma = None if cov is None else error_sigma(cov, R_sol)
+    nees_values = None
+    if cov is not None:
+        delta = nav_error_state(sol.pos_n, sol.vel_n, R_sol, ref.pos_n, ref.vel_n, ref.R_nb)
+        nees_values = nees(delta, cov)
+    errors = ErrorSeries(t, values, sigma)
+
+    w = values[in_window]
+    metrics: dict = {"rms": by_key(rms(w)), "max": by_key(max_abs(w))}
+    if windows:
+        inside = np.zeros(len(t), bool)
+        for win in windows:
+            inside |= win.contains(t)
+        metrics["outage_max"] = by_key(max_abs(values[inside]))
+    metrics["norm_rms"] = (by_key(norm_rms(w, sigma[in_window])) if sigma is not None
+                           else {k: None for k in ERROR_KEYS})
+    metrics["nees"] = nees_summary(None if nees_values is None else nees_values[in_window], NAV_DOF)
+    metrics["boresight_deg"] = [json_float(a) for a in np.degrees(euler_from_R(R_ref_sol))]
+    metrics["time_offset_s"] = json_float(offset)
+    metrics["samples"] = int(in_window.sum())
+    tw = t[in_window]
+    metrics["window_s"] = [json_float(tw[0]), json_float(tw[-1])]
+    in_window.setflags(write=False)
+    return Evaluation(errors, in_window, metrics, R_ref_sol, offset, nees_values)
