@@ -28,3 +28,13 @@ def trajectory(t: np.ndarray, cov_nav=None) -> Trajectory:
 
 def from_arrays(t, pos, vel, R, cov_nav=None) -> Trajectory:
     return Trajectory(t, pos, vel, quat_wxyz_from_R(R), cov_nav)
+
+
+def random_covariances(rng, n, scale):
+    """(n, 9, 9) strongly correlated covariances with 1-sigma ``scale`` (9,) in cov_nav order."""
+    scale = np.asarray(scale, float)
+    A = rng.normal(size=(n, 9, 4))                    # low-rank part shared across blocks -> correlations
+    C = A @ np.swapaxes(A, 1, 2) + 0.2 * np.eye(9)
+    d = np.sqrt(np.diagonal(C, axis1=1, axis2=2))
+    C = C / d[:, :, None] / d[:, None, :]
+    return C * scale[:, None] * scale[None, :]

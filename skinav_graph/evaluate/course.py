@@ -18,6 +18,7 @@ from ..errors import DataError
 from .metrics import json_float
 
 STANDARD_GRAVITY_MPS2 = 9.80665
+_STRAIGHT_CURVATURE_PER_M = 1e-9     # below this (radius > 1e9 m, round-off on a straight line): straight
 
 
 def path_distance_m(pos_n: np.ndarray, *, horizontal: bool = False) -> np.ndarray:
@@ -175,9 +176,9 @@ def course_kinematics(traj: Trajectory, *, smooth_s: float = 0.0, gravity_n: np.
     f = a - g
     speed = np.linalg.norm(v, axis=1)
     slow = speed < min_speed_mps
-    cross = np.linalg.norm(np.cross(v, a), axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        radius = np.where(cross > 0, speed ** 3 / cross, np.inf)
+        curvature = np.linalg.norm(np.cross(v, a), axis=1) / speed ** 3
+        radius = np.where(curvature > _STRAIGHT_CURVATURE_PER_M, 1.0 / curvature, np.inf)
     radius[slow] = np.nan
     v_h = np.linalg.norm(v[:, :2], axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
