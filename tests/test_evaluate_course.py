@@ -98,7 +98,9 @@ def test_straight_descent_and_rest():
     np.testing.assert_allclose(k.accel_n, np.tile(a * u, (len(t), 1)), atol=1e-9)
     np.testing.assert_allclose(k.distance_m, 0.5 * a * t ** 2, atol=1e-9)
     assert np.isinf(k.turn_radius_m[fast]).all() and np.isnan(k.turn_radius_m[~fast]).all()
-    np.testing.assert_allclose(k.lean_deg[fast], 0.0, atol=1e-9)
+    fast_h = k.speed_mps * np.cos(np.radians(30)) >= 1.0  # lean needs horizontal travel
+    np.testing.assert_allclose(k.lean_deg[fast_h], 0.0, atol=1e-9)
+    assert np.isnan(k.lean_deg[~fast_h]).all()
     expected_g = np.linalg.norm(a * u - [0, 0, STANDARD_GRAVITY_MPS2]) / STANDARD_GRAVITY_MPS2
     np.testing.assert_allclose(k.g_load, expected_g, rtol=1e-12)
     np.testing.assert_allclose(path_distance_m(traj.pos_n, horizontal=True), k.distance_m * np.cos(np.radians(30)))
