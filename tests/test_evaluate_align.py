@@ -154,3 +154,25 @@ def test_no_boresight_estimate_leaves_the_misalignment_as_error():
     ev = evaluate(from_arrays(t, pos, vel, R_ref @ R_b), from_arrays(t, pos, vel, R_ref), estimate_boresight=False)
     assert ev.metrics["boresight_deg"] == [0.0, 0.0, 0.0]
     assert 1.0 < ev.metrics["rms"]["heading"] < 3.0
+
+
+def test_time_offset_with_velocity_noise_within_expected_accuracy():
+    rng = np.random.default_rng(2)
+    t_ref = np.arange(0.0, 30.0, 0.01)
+    t_sol = np.arange(1.0, 29.0, 0.01)
+    pos, vel, R = truth(t_sol - 0.05)
+    sigma_v = 0.05
+    sol = from_arrays(t_sol, pos, vel + rng.normal(0.0, sigma_v, vel.shape), R)
+    est = estimate_time_offset(sol, trajectory(t_ref), max_offset_s=0.2)
+    # least squares: σ_d = σ_v / sqrt(Σ|a|²) over the samples used
+    accel = np.gradient(vel, t_sol, axis=0)
+    sigma_d = sigma_v / np.sqrt(np.sum(accel ** 2))
+    assert abs(est - 0.05) < 5 * sigma_d and sigma_d < 1e-4
+
+
+def test_interpolation_at_the_own_sample_times_is_exact():
+    ref = trajectory(np.arange(0.0, 5.0, 0.01))
+    assert interpolate_trajectory(ref, ref.t_s.copy()) is ref
+    inner = interpolate_trajectory(ref, ref.t_s[10:-10])
+    np.testing.assert_allclose(inner.pos_n, ref.pos_n[10:-10], atol=1e-12)
+    np.testing.assert_allclose(inner.quat_nb_wxyz, ref.quat_nb_wxyz[10:-10], atol=1e-12)

@@ -58,8 +58,10 @@ def interpolate_trajectory(traj: Trajectory, t_s: np.ndarray, *, method: str = "
     if t[0] < t0 - _TIME_TOL_S or t[-1] > t1 + _TIME_TOL_S:
         raise DataError(f"interpolation times [{t[0]:.6f}, {t[-1]:.6f}] s leave the trajectory span "
                         f"[{t0:.6f}, {t1:.6f}] s")
-    t = np.clip(t, t0, t1)
     src = traj.t_s
+    if len(t) == len(src) and np.allclose(t, src, rtol=0.0, atol=_TIME_TOL_S):
+        return traj                                    # same sampling: exact, and the common case
+    t = np.clip(t, t0, t1)
     if method == "linear":
         pos = _interp_linear(src, traj.pos_n, t)
         vel = _interp_linear(src, traj.vel_n, t)

@@ -86,7 +86,7 @@ def evaluate(solution: Trajectory, reference: Trajectory, *, motion_window: tupl
     if overlap.sum() < 2:
         raise DataError(f"solution [{solution.t_s[0]:.3f}, {solution.t_s[-1]:.3f}] s and reference "
                         f"[{reference.t_s[0]:.3f}, {reference.t_s[-1]:.3f}] s overlap in fewer than 2 samples")
-    sol = solution.select(overlap)
+    sol = solution if overlap.all() else solution.select(overlap)
     ref = align.interpolate_trajectory(reference, t_query[overlap], method=interpolation)
     t = sol.t_s
     in_window = _window_mask(t, motion_window)
