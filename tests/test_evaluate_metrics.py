@@ -9,6 +9,7 @@ from scipy.stats import chi2
 from skinav_graph.data import OutageWindow, Trajectory
 from skinav_graph.errors import DataError
 from skinav_graph.evaluate import ERROR_KEYS, evaluate
+from skinav_graph.evaluate.metrics import nees
 from skinav_graph.rotations import R_from_euler, exp_so3, quat_wxyz_from_R
 from tests.evaluate_cases import from_arrays, random_covariances, trajectory, truth
 
@@ -174,3 +175,26 @@ def test_bad_input_raises_data_error():
         evaluate(a, a, motion_window=(0.5, 0.2))
     with pytest.raises(DataError, match="interpolation method"):
         evaluate(a, a, interpolation="quadratic")
+
+
+def test_singular_covariance_uses_the_pseudo_inverse():
+    rng = np.random.default_rng(9)
+    sig = np.array([0.3, 0.2, 0.5, 0.1, 0.1, 0.2, 0.01, 0.01, 0.0])    # heading error held exactly
+    d = rng.normal(size=(5, 9)) * sig
+    P = np.tile(np.diag(sig ** 2), (5, 1, 1))
+    expected = np.sum((d[:, :8] / sig[:8]) ** 2, axis=1)
+    np.testing.assert_allclose(nees(d, P), expected, rtol=1e-10)
+    R = exp_so3(rng.normal(size=3))                                    # the same in rotated coordinates
+    Q = np.eye(9)
+    Q[6:, 6:] = R
+    np.testing.assert_allclose(nees(d @ Q.T, Q @ P @ Q.T), expected, rtol=1e-8)
+    P_full = P + np.diag([0.0] * 8 + [1e-4])
+    np.testing.assert_allclose(nees(d, P_full), expected, rtol=1e-10)  # regular (Cholesky) path agrees
+
+
+def test_open_ended_motion_window():
+    t = np.arange(0, 2000) * 0.01
+    m = evaluate(trajectory(t), trajectory(t), motion_window=(5.0, None)).metrics
+    assert m["window_s"] == [pytest.approx(5.0), pytest.approx(19.99)] and m["samples"] == 1500
+    m = evaluate(trajectory(t), trajectory(t), motion_window=(None, 5.0)).metrics
+    assert m["window_s"] == [0.0, pytest.approx(5.0)] and m["samples"] == 501

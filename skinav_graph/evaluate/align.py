@@ -80,7 +80,7 @@ def overlap_mask(t_s: np.ndarray, span_t_s: np.ndarray) -> np.ndarray:
 
 
 def estimate_time_offset(solution: Trajectory, reference: Trajectory, *, max_offset_s: float = 0.2,
-                         window: tuple[float, float] | None = None, grid_points: int = 81) -> float:
+                         window: tuple[float | None, float | None] | None = None, grid_points: int = 81) -> float:
     """Constant clock offset (solution minus reference, s) minimizing the mean squared n-frame velocity
     difference |v_sol(t) − v_ref(t − d)|² over the solution samples in ``window``, for |d| ≤ max_offset_s.
 
@@ -94,7 +94,7 @@ def estimate_time_offset(solution: Trajectory, reference: Trajectory, *, max_off
     t = solution.t_s
     use = (t - max_offset_s >= reference.t_s[0]) & (t + max_offset_s <= reference.t_s[-1])
     if window is not None:
-        use &= (t >= window[0]) & (t <= window[1])
+        use &= (window[0] is None or t >= window[0]) & (window[1] is None or t <= window[1])
     if use.sum() < 10:
         raise DataError(f"time-offset search: only {int(use.sum())} solution samples lie inside the reference "
                         f"span (shrunk by ±{max_offset_s} s) and the motion window; need at least 10")

@@ -111,19 +111,19 @@ def nav_error_state(pos_sol, vel_sol, R_sol, pos_ref, vel_ref, R_ref) -> np.ndar
 def nees(delta: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """Normalized estimation error squared δᵀ P⁻¹ δ per sample, (N,).
 
-    Singular covariances (a state held exactly) fall back to the pseudo-inverse for those samples."""
+    Singular covariances (a state held exactly) use the pseudo-inverse: directions with eigenvalues below
+    1e-12 of the largest are left out (their error is not scored, the dof stays nominal)."""
     d = np.asarray(delta, float)
     P = np.asarray(cov, float)
     try:
-        x = np.linalg.solve(P, d[..., None])[..., 0]
-        out = np.einsum("ni,ni->n", d, x)
-        bad = ~np.isfinite(out)
+        L = np.linalg.cholesky(P)
     except np.linalg.LinAlgError:
-        out = np.empty(len(d))
-        bad = np.ones(len(d), bool)
-    for i in np.flatnonzero(bad):
-        out[i] = d[i] @ np.linalg.pinv(P[i], rcond=1e-12, hermitian=True) @ d[i]
-    return out
+        lam, V = np.linalg.eigh(P)
+        y = np.einsum("nji,nj->ni", V, d)
+        keep = lam > 1e-12 * lam[:, -1:]
+        return np.sum(np.where(keep, y ** 2 / np.where(keep, lam, 1.0), 0.0), axis=1)
+    z = np.linalg.solve(L, d[..., None])[..., 0]
+    return np.einsum("ni,ni->n", z, z)
 
 
 def chi2_bounds(dof: int, probability: float = 0.95) -> tuple[float, float]:

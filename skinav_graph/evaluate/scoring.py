@@ -41,16 +41,18 @@ class Evaluation:
         return self.errors.at(t_s)[:, :3]
 
 
-def _window_mask(t: np.ndarray, window: tuple[float, float] | None) -> np.ndarray:
+def _window_mask(t: np.ndarray, window: tuple[float | None, float | None] | None) -> np.ndarray:
     if window is None:
         return np.ones(len(t), bool)
-    t0, t1 = float(window[0]), float(window[1])
-    if not (np.isfinite(t0) and np.isfinite(t1) and t1 > t0):
+    t0 = -np.inf if window[0] is None else float(window[0])
+    t1 = np.inf if window[1] is None else float(window[1])
+    if np.isnan(t0) or np.isnan(t1) or not t1 > t0:
         raise DataError(f"motion window must be (start_s, end_s) with start < end, got {window}")
     return (t >= t0) & (t <= t1)
 
 
-def evaluate(solution: Trajectory, reference: Trajectory, *, motion_window: tuple[float, float] | None = None,
+def evaluate(solution: Trajectory, reference: Trajectory, *,
+             motion_window: tuple[float | None, float | None] | None = None,
              windows: tuple[OutageWindow, ...] = (), estimate_boresight: bool = True,
              estimate_time_offset: bool = False, max_time_offset_s: float = 0.2, interpolation: str = "cubic",
              include_reference_covariance: bool = False) -> Evaluation:
@@ -60,7 +62,8 @@ def evaluate(solution: Trajectory, reference: Trajectory, *, motion_window: tupl
     see :func:`align.estimate_time_offset`); (2) interpolate the reference to the solution's times inside the
     reference span (``interpolation`` "linear" or "cubic", attitude by SLERP); (3) optionally estimate the
     boresight over the motion window and express the solution's attitude for the reference body; (4) error
-    series and metrics over the motion window (the whole overlap when None); maxima inside ``windows``.
+    series and metrics over the motion window (the whole overlap when None; either end may be None for
+    open); maxima inside ``windows``. Windows are in solution time.
 
     Note that an estimated boresight also absorbs any *constant* attitude error of the solution; score with
     ``estimate_boresight=False`` when both trajectories are known to share the body frame (simulation).
