@@ -239,6 +239,14 @@ class GnssFixes:
     def shifted(self, offset_s: float) -> "GnssFixes":
         return _replace_frozen(self, t_s=self.t_s + offset_s)
 
+    def merged(self, other: "GnssFixes") -> "GnssFixes":
+        """Both sets of fixes in one, sorted by time (e.g. kept and withheld fixes back together)."""
+        cat = lambda a, b: None if a is None or b is None else np.concatenate([a, b])
+        cols = [cat(getattr(self, n), getattr(other, n)) for n in
+                ("t_s", "lat_deg", "lon_deg", "height_m", "sigma_pos_n", "quality", "vel_n", "sigma_vel_n", "num_sats")]
+        order = np.argsort(cols[0], kind="stable")
+        return GnssFixes(*[None if c is None else c[order] for c in cols])
+
     def equals(self, other: "GnssFixes", **tol) -> bool:
         return _all_close(self, other, ("t_s", "lat_deg", "lon_deg", "height_m", "sigma_pos_n", "quality",
                                         "vel_n", "sigma_vel_n", "num_sats"), **tol)
@@ -389,6 +397,7 @@ class Run:
     motion_start_s: float | None = None
     motion_end_s: float | None = None
     date: Any = None                      # datetime.date of the run (for the magnetic reference field)
+    epoch_gpst_unix_s: float | None = None  # absolute GPS time of run time 0 (seconds since 1970, GPS scale)
     metadata: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -432,15 +441,32 @@ class Run:
             return a.equals(b, **tol)
         return (self.name == other.name and self.frame == other.frame and self.imu.equals(other.imu, **tol)
                 and self.gnss.equals(other.gnss, **tol) and eq_opt(self.mag, other.mag)
-                and self.imu_model == other.imu_model and self.gnss_model == other.gnss_model
-                and self.mag_model == other.mag_model
+                and _models_close(self.imu_model, other.imu_model)
+                and _models_close(self.gnss_model, other.gnss_model)
+                and _models_close(self.mag_model, other.mag_model)
                 and eq_opt(self.mag_calibration, other.mag_calibration)
                 and np.allclose(self.lever_arm_b_m, other.lever_arm_b_m, **tol)
                 and np.allclose(self.R_body_imu, other.R_body_imu, **tol)
                 and eq_opt(self.reference, other.reference) and eq_opt(self.gates, other.gates)
                 and self.outages == other.outages and eq_opt(self.gnss_withheld, other.gnss_withheld)
                 and self.motion_start_s == other.motion_start_s and self.motion_end_s == other.motion_end_s
-                and self.date == other.date)
+                and self.date == other.date and self.epoch_gpst_unix_s == other.epoch_gpst_unix_s)
+
+
+def _models_close(a, b) -> bool:
+    """Sensor models equal up to the float rounding of a unit conversion round trip."""
+    if a is None or b is None:
+        return a is None and b is None
+    if type(a) is not type(b):
+        return False
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, (int, float, tuple)) and not isinstance(x, bool):
+            if not np.allclose(np.asarray(x, float), np.asarray(y, float), rtol=1e-12, atol=0.0):
+                return False
+        elif x != y:
+            return False
+    return True
 
 
 def _all_close(a, b, names, rtol: float = 0.0, atol: float = 0.0) -> bool:

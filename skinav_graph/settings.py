@@ -94,27 +94,25 @@ def _convert(tp, value, f, path: str, file):
     if dataclasses.is_dataclass(tp):
         return from_mapping(tp, value, path, file)
     if origin is tuple:
-        if isinstance(value, (int, float)) and not isinstance(value, bool) and args and args[0] is float:
-            n = meta.get("length") or (len(f.default) if f is not None and isinstance(f.default, tuple) else None)
-            if n:
-                value = [value] * n   # a scalar applies to every axis
+        fixed = bool(args) and args[-1] is not Ellipsis
+        elem = args[0]
+        n = meta.get("length") or (len(args) if fixed else None)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and elem is float and n:
+            value = [value] * n   # a scalar applies to every axis
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"expected a list, got {value!r}", key_path=path, file=file)
-        elem = args[0]
-        n = meta.get("length")
-        if n is None and f is not None and isinstance(f.default, tuple) and args[-1] is not Ellipsis:
-            n = len(args)
-        if n is None and f is not None and isinstance(f.default, tuple) and elem in (float, int) and f.default:
-            n = len(f.default)
         if n is not None and len(value) != n:
             raise ConfigError(f"expected a list of {n} values, got {len(value)}", key_path=path, file=file)
         out = []
         for i, v in enumerate(value):
             sub = f"{path}[{i}]"
-            if dataclasses.is_dataclass(elem):
-                out.append(from_mapping(elem, v, sub, file))
+            et = args[i] if fixed else elem
+            if dataclasses.is_dataclass(et):
+                out.append(from_mapping(et, v, sub, file))
+            elif typing.get_origin(et) is tuple:
+                out.append(_convert(et, v, None, sub, file))
             else:
-                out.append(_scalar(elem, v, meta, sub, file))
+                out.append(_scalar(et, v, meta, sub, file))
         return tuple(out)
     return _scalar(tp, value, meta, path, file)
 

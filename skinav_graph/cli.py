@@ -1,0 +1,199 @@
+"""Command line: ``python -m skinav_graph <command> ...``. Thin: parses arguments and calls the library.
+
+Every error skinav_graph raises on purpose is printed as one line on stderr with exit status 2; heavy imports
+(gtsam, rerun, matplotlib) happen inside the commands that need them.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from . import __version__
+from .errors import SkinavError
+
+DEMO_SCENARIO, DEMO_SEED = "giant_slalom", 1
+
+
+class _Bars:
+    """Progress bars on stderr, one per stage, fed by ``progress(stage, done, total)`` calls."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and sys.stderr.isatty()
+        self.bars = {}
+
+    def __call__(self, stage: str, done: float, total: float) -> None:
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+        bar = self.bars.get(stage)
+        if bar is None:
+            bar = self.bars[stage] = tqdm(total=float(total), desc=stage, unit="", leave=False,
+                                          bar_format="{desc:>22}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}")
+        bar.n = float(done)
+        bar.refresh()
+        if done >= total:
+            bar.close()
+
+    def close(self) -> None:
+        for b in self.bars.values():
+            b.close()
+
+
+def _log(quiet: bool, msg: str) -> None:
+    if not quiet:
+        print(msg, file=sys.stderr)
+
+
+def cmd_simulate(args) -> int:
+    from .io.loader import write_run_folder
+    from .sim import simulate
+    settings = _simulation_settings(args)
+    t0 = time.perf_counter()
+    run = simulate(args.scenario, seed=args.seed, settings=settings)
+    path = write_run_folder(Path(args.out), run,
+                            header=f"# skinav_graph {__version__}: simulated {args.scenario}, seed {args.seed}\n")
+    _log(args.quiet, f"simulated {args.scenario} (seed {args.seed}): {len(run.imu)} IMU samples, {len(run.gnss)} GNSS "
+                     f"fixes, {0 if run.mag is None else len(run.mag)} magnetometer samples in "
+                     f"{time.perf_counter() - t0:.1f} s -> {path}")
+    print(path)
+    return 0
+
+
+def _simulation_settings(args):
+    from .config import _yaml_load
+    from .settings import from_mapping
+    from .sim import SimulationSettings
+    data = {}
+    if args.settings:
+        data = _yaml_load(Path(args.settings)) or {}
+    if args.noise_free:
+        data = {**data, "sensor_errors": False}
+    return from_mapping(SimulationSettings, data, file=args.settings)
+
+
+def cmd_solve(args) -> int:
+    from .pipeline import solve_config
+    bars = _Bars(not args.quiet)
+    t0 = time.perf_counter()
+    try:
+        res = solve_config(args.config, solvers=tuple(args.solver) if args.solver else None, out_dir=args.out,
+                           rerun=args.rerun, report=False if args.no_report else None, progress=bars)
+    finally:
+        bars.close()
+    _log(args.quiet, f"solved {res.run.name} with {', '.join(res.outputs)} in {time.perf_counter() - t0:.1f} s "
+                     f"-> {res.out_dir}")
+    if res.metrics and not args.quiet:
+        print(_metrics_table(res.metrics), file=sys.stderr)
+    print(res.out_dir)
+    return 0
+
+
+def _metrics_table(metrics: dict) -> str:
+    keys = ("e", "n", "h", "ve", "vn", "vd", "roll", "pitch", "heading")
+    lines = ["RMS over the motion part    " + " ".join(f"{k:>7s}" for k in keys),
+             "                            " + " ".join(f"{u:>7s}" for u in ("m", "m", "m", "m/s", "m/s", "m/s", "deg", "deg", "deg"))]
+    for name, m in metrics.items():
+        lines.append(f"  {name:26s}" + " ".join(f"{m['rms'][k]:7.3f}" for k in keys))
+        if "outage_max" in m:
+            lines.append(f"  {'  max inside outages':26s}" + " ".join(f"{m['outage_max'][k]:7.3f}" for k in keys))
+    return "\n".join(lines)
+
+
+def cmd_demo(args) -> int:
+    """Simulate the embedded demo (a giant-slalom run) and solve it: the README's first command."""
+    from .io.loader import write_run_folder
+    from .pipeline import solve_config
+    from .sim import SimulationSettings, simulate
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    run = simulate(DEMO_SCENARIO, seed=DEMO_SEED, settings=SimulationSettings())
+    cfg_path = write_run_folder(out / "run", run, header=f"# skinav_graph {__version__}: embedded demo, "
+                                                         f"simulated {DEMO_SCENARIO}, seed {DEMO_SEED}\n")
+    _log(args.quiet, f"demo run simulated in {time.perf_counter() - t0:.1f} s -> {cfg_path}")
+    bars = _Bars(not args.quiet)
+    try:
+        res = solve_config(cfg_path, solvers=tuple(args.solver) if args.solver else None, out_dir=out / "solution",
+                           rerun=args.rerun, progress=bars)
+    finally:
+        bars.close()
+    _log(args.quiet, f"solved with {', '.join(res.outputs)} in {time.perf_counter() - t0:.1f} s in all -> {res.out_dir}")
+    if res.metrics and not args.quiet:
+        print(_metrics_table(res.metrics), file=sys.stderr)
+    print(res.out_dir)
+    return 0
+
+
+def cmd_info(args) -> int:
+    """Load a run.yaml and its files, check them and print what is there."""
+    from .config import load_config
+    from .io.loader import load_run
+    cfg = load_config(args.config)
+    run = load_run(cfg, args.config)
+    dur = run.imu.t_s[-1] - run.imu.t_s[0]
+    print(f"run {run.name}: {dur:.1f} s, IMU {len(run.imu)} samples ({len(run.imu) / dur:.1f} Hz), "
+          f"GNSS {len(run.gnss)} fixes, magnetometer {'none' if run.mag is None else len(run.mag)}, "
+          f"reference {'yes' if run.reference is not None else 'no'}, gates {0 if run.gates is None else len(run.gates)}")
+    print(f"origin {run.frame.lat0_deg:.7f}, {run.frame.lon0_deg:.7f}, {run.frame.h0_m:.2f} m; "
+          f"solvers {', '.join(cfg.solve.solvers)}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m skinav_graph",
+                                description="Ski-racing GPS/MEMS-IMU/magnetometer trajectory smoothing: factor graphs "
+                                            "(GTSAM) beside a classic EKF + RTS smoother.")
+    p.add_argument("--version", action="version", version=f"skinav_graph {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    s = sub.add_parser("simulate", help="simulate a ski run and write a native run folder")
+    s.add_argument("--scenario", required=True, help="giant_slalom or downhill")
+    s.add_argument("--seed", type=int, default=1, help="random seed (the same seed gives the same files)")
+    s.add_argument("--out", required=True, help="run folder to write (its run.yaml is what solve takes)")
+    s.add_argument("--settings", help="YAML file of simulation settings (origin, date, profiles, ...)")
+    s.add_argument("--noise-free", action="store_true", help="error-free sensors (for checks)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_simulate)
+
+    s = sub.add_parser("solve", help="solve a run with one or more solvers and write the outputs")
+    s.add_argument("config", help="the run's run.yaml")
+    s.add_argument("--solver", action="append", metavar="NAME",
+                   help="graph_batch, graph_isam2, graph_fixed_lag or ekf_rts; repeat for several (default: run.yaml)")
+    s.add_argument("--out", help="output folder (default: output.dir of run.yaml)")
+    s.add_argument("--rerun", metavar="FILE.rrd", help="also write a Rerun recording, inside the output folder")
+    s.add_argument("--no-report", action="store_true", help="skip the HTML/Markdown report")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_solve)
+
+    s = sub.add_parser("demo", help="simulate the embedded giant-slalom demo and solve it")
+    s.add_argument("--out", default="demo_out", help="folder for the demo run and its solution (default demo_out)")
+    s.add_argument("--solver", action="append", metavar="NAME", help="solvers (default: graph_batch and ekf_rts)")
+    s.add_argument("--rerun", metavar="FILE.rrd", default=None, help="also write a Rerun recording")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("info", help="check a run.yaml and its data files and print a summary")
+    s.add_argument("config")
+    s.set_defaults(func=cmd_info)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return 2
+    try:
+        return args.func(args)
+    except SkinavError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; nothing was written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

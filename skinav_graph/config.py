@@ -1,0 +1,356 @@
+"""``run.yaml``: the configuration of one run, as typed frozen settings.
+
+The file names the input files and their formats, the sensor error models (a named profile plus overrides in
+datasheet units), the mounting (lever arm, IMU rotation), the scenario (GNSS outage windows, magnetometer on or
+off), the solvers and their settings, and the outputs. :func:`load_config` rejects unknown keys with the key path
+and the closest valid key; :func:`resolved_yaml` writes the configuration as resolved (profiles expanded) beside
+the outputs of every command.
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from . import sensors
+from .errors import ConfigError
+from .settings import from_mapping, setting, to_mapping
+
+SOLVER_NAMES = ("graph_batch", "graph_isam2", "graph_fixed_lag", "ekf_rts")
+DEFAULT_SOLVERS = ("graph_batch",)
+GNSS_FORMATS = ("native", "rtklib_pos", "nmea", "ubx")
+SENSOR_FORMATS = ("native", "csv")
+
+
+# ---- inputs --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GnssInput:
+    file: str = setting(doc="GNSS solution file, relative to run.yaml")
+    format: str = setting("native", doc="file format", choices=GNSS_FORMATS)
+    time_system: str | None = setting(None, doc="override the time system the file states (gpst, utc, gpst_unix, unix_utc)",
+                                      choices=("gpst", "utc", "gpst_unix", "unix_utc"))
+    time_offset_s: float = setting(0.0, doc="added to every time stamp of this file", unit="s", range=(-3600, 3600))
+    min_quality: int = setting(6, doc="drop fixes whose RTKLIB quality flag is worse (larger) than this",
+                               range=(1, 6))
+    date: str | None = setting(None, doc="UTC date (YYYY-MM-DD) for NMEA logs without RMC sentences")
+
+
+@dataclass(frozen=True)
+class SensorInput:
+    file: str = setting(doc="data file, relative to run.yaml")
+    format: str = setting("native", doc="file format", choices=SENSOR_FORMATS)
+    mapping: dict | None = setting(None, doc="column mapping and units for format csv (see the readers section)")
+    time_offset_s: float = setting(0.0, doc="added to every time stamp of this file", unit="s", range=(-3600, 3600))
+
+
+@dataclass(frozen=True)
+class FileInput:
+    file: str = setting(doc="data file, relative to run.yaml")
+
+
+@dataclass(frozen=True)
+class Inputs:
+    imu: SensorInput = setting(doc="IMU samples (specific force, angular rate) in the sensor axes")
+    gnss: GnssInput = setting(doc="post-processed GNSS positions and velocities")
+    mag: SensorInput | None = setting(None, doc="magnetometer samples in the sensor axes")
+    reference: FileInput | None = setting(None, doc="reference trajectory (native trajectory CSV) for evaluation")
+    gates: FileInput | None = setting(None, doc="gate positions (native gates CSV)")
+
+
+# ---- physical setup ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Origin:
+    lat_deg: float = setting(doc="geodetic latitude of the n-frame origin", unit="deg", range=(-89, 89))
+    lon_deg: float = setting(doc="longitude of the n-frame origin", unit="deg", range=(-180, 360))
+    height_m: float = setting(doc="ellipsoidal height of the n-frame origin", unit="m", range=(-500, 9000))
+
+
+@dataclass(frozen=True)
+class Mounting:
+    lever_arm_b_m: tuple[float, float, float] = setting((0.0, 0.0, 0.0), unit="m",
+                                                        doc="GNSS antenna relative to the IMU, body axes (fwd, right, down)")
+    imu_to_body_rpy_deg: tuple[float, float, float] = setting(
+        (0.0, 0.0, 0.0), unit="deg", doc="rotation of the IMU axes into the body frame as roll, pitch, yaw "
+                                         "(R_body_imu = Rz(yaw) Ry(pitch) Rx(roll)); ignored when R_body_imu is given")
+    R_body_imu: tuple[tuple[float, float, float], ...] | None = setting(
+        None, doc="3x3 rotation matrix with x_body = R_body_imu @ x_imu (rows)")
+
+    def rotation(self) -> np.ndarray:
+        from .rotations import R_from_euler
+        if self.R_body_imu is not None:
+            R = np.array(self.R_body_imu, float)
+            if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+                raise ConfigError("expected a proper 3x3 rotation matrix (orthonormal rows, det +1)",
+                                  key_path="mounting.R_body_imu")
+            # re-orthonormalise the few-decimal matrices people copy from configs
+            u, _, vt = np.linalg.svd(R)
+            return u @ vt
+        return R_from_euler(np.radians(self.imu_to_body_rpy_deg))
+
+
+@dataclass(frozen=True)
+class MagCalibrationSettings:
+    hard_iron_uT: tuple[float, float, float] = setting((0.0, 0.0, 0.0), unit="µT", doc="hard-iron offset (raw axes)")
+    soft_iron: tuple[tuple[float, float, float], ...] = setting(
+        ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), doc="soft-iron matrix: calibrated = soft_iron @ (raw - hard_iron)")
+
+
+# ---- sensor error models: a profile plus overrides in datasheet units ------------------------------------------
+def _override(doc: str, unit: str = "", range=(0, None)):
+    return setting(None, doc=doc + " (default: the profile's)", unit=unit, range=range)
+
+
+@dataclass(frozen=True)
+class ImuSensorSettings:
+    profile: str = setting("mti_class", doc="named IMU error profile", choices=tuple(sensors.IMU_PROFILES))
+    rate_hz: float | None = _override("nominal sample rate", "Hz", (1, 10000))
+    gyro_noise_dps_rthz: tuple[float, float, float] | None = _override("gyro white noise density", "°/s/√Hz")
+    accel_noise_mps2_rthz: tuple[float, float, float] | None = _override("accelerometer white noise density", "m/s²/√Hz")
+    gyro_turn_on_bias_dps: tuple[float, float, float] | None = _override("gyro turn-on bias 1-sigma", "°/s")
+    accel_turn_on_bias_mps2: tuple[float, float, float] | None = _override("accelerometer turn-on bias 1-sigma", "m/s²")
+    gyro_bias_instability_dph: tuple[float, float, float] | None = _override("gyro in-run Gauss–Markov bias sigma", "°/h")
+    gyro_bias_tau_s: tuple[float, float, float] | None = _override("gyro bias correlation time", "s", (1e-3, None))
+    accel_bias_instability_mps2: tuple[float, float, float] | None = _override("accelerometer in-run Gauss–Markov bias sigma", "m/s²")
+    accel_bias_tau_s: tuple[float, float, float] | None = _override("accelerometer bias correlation time", "s", (1e-3, None))
+    gyro_scale_factor_ppm: float | None = _override("gyro scale-factor error 1-sigma", "ppm")
+    accel_scale_factor_ppm: float | None = _override("accelerometer scale-factor error 1-sigma", "ppm")
+    gyro_range_dps: float | None = _override("gyro measurement range (saturation)", "°/s", (1, None))
+    accel_range_mps2: float | None = _override("accelerometer measurement range (saturation)", "m/s²", (1, None))
+    vibration_accel_mps2_rms: float | None = _override("ski vibration, accelerometer RMS", "m/s²")
+    vibration_gyro_dps_rms: float | None = _override("ski vibration, gyro RMS", "°/s")
+    vibration_band_hz: tuple[float, float] | None = setting(None, doc="vibration band (default: the profile's)",
+                                                           unit="Hz", length=2)
+
+    def model(self) -> sensors.ImuErrorModel:
+        return sensors.imu_model(_merged(self, sensors.IMU_PROFILES))
+
+
+@dataclass(frozen=True)
+class MagSensorSettings:
+    profile: str = setting("mti_mag", doc="named magnetometer error profile", choices=tuple(sensors.MAG_PROFILES))
+    rate_hz: float | None = _override("nominal sample rate", "Hz", (0.1, 1000))
+    noise_sigma_uT: float | None = _override("white noise 1-sigma", "µT")
+    hard_iron_sigma_uT: float | None = _override("hard iron 1-sigma before calibration (simulator)", "µT")
+    soft_iron_sigma: float | None = _override("soft iron 1-sigma per element before calibration (simulator)")
+    residual_bias_sigma_uT: float | None = _override("residual disturbance d_m after calibration, Gauss–Markov sigma", "µT")
+    residual_bias_tau_s: float | None = _override("residual disturbance correlation time", "s", (1e-3, None))
+    disturbance_amplitude_uT: float | None = _override("local anomalies along the course (simulator)", "µT")
+    disturbance_count: int | None = _override("number of local anomalies (simulator)")
+    disturbance_length_m: float | None = _override("extent of a local anomaly (simulator)", "m")
+
+    def model(self) -> sensors.MagErrorModel:
+        return sensors.mag_model(_merged(self, sensors.MAG_PROFILES))
+
+
+@dataclass(frozen=True)
+class GnssSensorSettings:
+    profile: str = setting("l1_float", doc="named GNSS error profile", choices=tuple(sensors.GNSS_PROFILES))
+    rate_hz: float | None = _override("nominal fix rate", "Hz", (0.01, 100))
+    pos_sigma_h_m: float | None = _override("correlated horizontal position error per axis", "m")
+    pos_sigma_v_m: float | None = _override("correlated vertical position error", "m")
+    pos_tau_s: float | None = _override("position error correlation time", "s", (1e-3, None))
+    pos_white_h_m: float | None = _override("white horizontal position error per axis", "m")
+    pos_white_v_m: float | None = _override("white vertical position error", "m")
+    vel_sigma_h_mps: float | None = _override("horizontal velocity noise", "m/s")
+    vel_sigma_v_mps: float | None = _override("vertical velocity noise", "m/s")
+    outlier_probability: float | None = setting(None, doc="probability of an outlier fix (simulator)", range=(0, 1))
+    outlier_sigma_m: float | None = _override("outlier size 1-sigma (simulator)", "m")
+    sigma_scale: float | None = _override("factor applied to every per-fix sigma by the solvers", "", (1e-3, 1e3))
+
+    def model(self) -> sensors.GnssErrorModel:
+        return sensors.gnss_model(_merged(self, sensors.GNSS_PROFILES))
+
+
+def _merged(obj, profiles: dict) -> dict:
+    values = dict(profiles[obj.profile])
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if f.name != "profile" and v is not None:
+            values[f.name] = list(v) if isinstance(v, tuple) else v
+    return values
+
+
+@dataclass(frozen=True)
+class Sensors:
+    imu: ImuSensorSettings = setting(default_factory=ImuSensorSettings, doc="IMU error model")
+    mag: MagSensorSettings = setting(default_factory=MagSensorSettings, doc="magnetometer error model")
+    gnss: GnssSensorSettings = setting(default_factory=GnssSensorSettings, doc="GNSS error model")
+
+
+# ---- scenario, solve, evaluation, output ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class Outage:
+    start_s: float = setting(doc="start of the outage window: seconds after the start of motion, after run time 0, "
+                                 "or absolute GPS time (seconds since 1970 on the GPS scale)", unit="s")
+    duration_s: float = setting(doc="length of the outage window", unit="s", range=(0, 3600), open_low=True)
+    relative_to: str = setting("motion_start", doc="what start_s counts from",
+                               choices=("motion_start", "run_start", "gpst"))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    outages: tuple[Outage, ...] = setting((), doc="simulated GNSS outages: fixes inside are withheld from the "
+                                                  "solvers and kept for evaluation")
+    use_magnetometer: bool = setting(True, doc="switch the magnetometer off to solve without it")
+
+
+@dataclass(frozen=True)
+class Motion:
+    start_s: float | None = setting(None, doc="end of the static phase on the run clock (default: detected)", unit="s")
+    end_s: float | None = setting(None, doc="final stop on the run clock (default: detected)", unit="s")
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    boresight: bool = setting(True, doc="estimate one constant rotation between reference and solution body frames")
+    time_offset: bool = setting(False, doc="estimate a constant time offset between reference and solution")
+
+
+@dataclass(frozen=True)
+class Output:
+    dir: str = setting("out", doc="output folder, relative to run.yaml (overridden by --out)")
+    rerun: str | None = setting(None, doc="write an offline Rerun recording (.rrd) here, relative to the output folder")
+    report: bool = setting(True, doc="write the HTML and Markdown report")
+    exports: tuple[str, ...] = setting((), doc="extra exports of the final trajectory",
+                                       choices=("csv", "gpx", "kml"))
+
+
+@dataclass(frozen=True)
+class Solve:
+    solvers: tuple[str, ...] = setting(DEFAULT_SOLVERS, doc="solvers to run, in order", choices=SOLVER_NAMES)
+    ekf: dict | None = setting(None, doc="EKF + RTS settings (see the solver sections)")
+    graph: dict | None = setting(None, doc="factor-graph settings (see the solver sections)")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    name: str = setting(doc="run name, used in reports")
+    inputs: Inputs = setting(doc="input files")
+    date: str | None = setting(None, doc="date of the run, YYYY-MM-DD (magnetic reference field); default from the data")
+    origin: Origin | None = setting(None, doc="n-frame origin; default: the first GNSS fix")
+    epoch_gpst_unix_s: float | None = setting(None, doc="absolute GPS time (seconds since 1970 on the GPS scale) of "
+                                                        "run time 0; default: the first IMU time stamp")
+    mounting: Mounting = setting(default_factory=Mounting, doc="lever arm and IMU mounting rotation")
+    mag_calibration: MagCalibrationSettings | None = setting(None, doc="hard/soft-iron calibration of the magnetometer")
+    sensors: Sensors = setting(default_factory=Sensors, doc="sensor error models")
+    motion: Motion = setting(default_factory=Motion, doc="the motion part of the run")
+    scenario: Scenario = setting(default_factory=Scenario, doc="outages and magnetometer switch")
+    solve: Solve = setting(default_factory=Solve, doc="solvers")
+    evaluation: Evaluation = setting(default_factory=Evaluation, doc="evaluation against the reference")
+    output: Output = setting(default_factory=Output, doc="outputs")
+    metadata: dict | None = setting(None, doc="free-form information carried into the outputs (scenario, seed, ...)")
+
+    def run_date(self) -> _dt.date | None:
+        if self.date is None:
+            return None
+        return parse_date(self.date, "date")
+
+
+def parse_date(text: str, key_path: str) -> _dt.date:
+    try:
+        return _dt.date.fromisoformat(str(text))
+    except ValueError:
+        raise ConfigError(f"expected a date YYYY-MM-DD, got {text!r}", key_path=key_path) from None
+
+
+def _yaml_load(path: Path) -> Any:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("configuration file not found", file=path) from None
+    except OSError as err:
+        raise ConfigError(f"cannot read: {err.strerror}", file=path) from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(err, "problem", None) or str(err)
+        raise ConfigError(f"not valid YAML{where}: {problem}", file=path) from None
+
+
+def load_config(path: str | Path) -> RunConfig:
+    """Read and validate ``run.yaml``."""
+    path = Path(path)
+    data = _yaml_load(path)
+    if not isinstance(data, dict):
+        raise ConfigError("expected a mapping at the top level of run.yaml", file=path)
+    cfg = from_mapping(RunConfig, data, file=str(path))
+    _check(cfg, path)
+    return cfg
+
+
+def config_from_dict(data: dict, file: str | None = None) -> RunConfig:
+    cfg = from_mapping(RunConfig, data, file=file)
+    _check(cfg, Path(file) if file else None)
+    return cfg
+
+
+def _check(cfg: RunConfig, path: Path | None) -> None:
+    """Cross-field checks that the field declarations cannot express."""
+    f = None if path is None else str(path)
+    try:
+        if cfg.date is not None:
+            parse_date(cfg.date, "date")
+        cfg.mounting.rotation()
+        if cfg.mag_calibration is not None:
+            S = np.array(cfg.mag_calibration.soft_iron, float)
+            if S.shape != (3, 3) or abs(np.linalg.det(S)) < 1e-6:
+                raise ConfigError("expected an invertible 3x3 matrix", key_path="mag_calibration.soft_iron")
+        if len(set(cfg.solve.solvers)) != len(cfg.solve.solvers):
+            raise ConfigError("a solver is listed twice", key_path="solve.solvers")
+        if not cfg.solve.solvers:
+            raise ConfigError("at least one solver is needed", key_path="solve.solvers")
+        for i, inp in enumerate(("imu", "mag")):
+            s = getattr(cfg.inputs, inp)
+            if s is not None and s.format == "csv" and s.mapping is None:
+                raise ConfigError("format csv needs a column mapping", key_path=f"inputs.{inp}.mapping")
+        cfg.sensors.imu.model()
+        cfg.sensors.mag.model()
+        cfg.sensors.gnss.model()
+    except ConfigError as err:
+        if f and not err.file:
+            raise ConfigError(str(err).split(": ", 1)[1] if err.key_path else str(err), key_path=err.key_path,
+                              file=f) from None
+        raise
+
+
+def resolved_mapping(cfg: RunConfig) -> dict:
+    """The configuration as plain data, with the sensor profiles expanded into their values."""
+    data = to_mapping(cfg)
+    for key, settings_obj, profiles in (("imu", cfg.sensors.imu, sensors.IMU_PROFILES),
+                                        ("mag", cfg.sensors.mag, sensors.MAG_PROFILES),
+                                        ("gnss", cfg.sensors.gnss, sensors.GNSS_PROFILES)):
+        data["sensors"][key] = {"profile": settings_obj.profile, **_merged(settings_obj, profiles)}
+    return data
+
+
+class _Dumper(yaml.SafeDumper):
+    """Short lists of numbers in flow style ([1.0, 2.0, 3.0]), everything else in block style."""
+
+
+def _represent_list(dumper: yaml.SafeDumper, data: list):
+    flat = all(isinstance(v, (int, float, str, bool)) or v is None for v in data)
+    nested = all(isinstance(v, list) and all(isinstance(x, (int, float)) for x in v) for v in data) and data
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=bool(flat or nested))
+
+
+_Dumper.add_representer(list, _represent_list)
+_Dumper.add_representer(tuple, lambda d, v: _represent_list(d, list(v)))
+
+
+def dump_yaml(data: Any) -> str:
+    return yaml.dump(data, Dumper=_Dumper, sort_keys=False, allow_unicode=True, width=120)
+
+
+def resolved_yaml(cfg: RunConfig, extra: dict | None = None) -> str:
+    """Text of ``config_resolved.yaml`` written beside every command's outputs."""
+    data = resolved_mapping(cfg)
+    if extra:
+        data = {**data, **extra}
+    return "# skinav_graph: configuration as resolved for this output\n" + dump_yaml(data)

@@ -1,0 +1,93 @@
+"""The files of a ``solve`` output folder (written whole or not at all).
+
+=====================================  ======================================================================
+file                                   content
+=====================================  ======================================================================
+``config_resolved.yaml``               the configuration as used (profiles expanded)
+``<solution>.csv``                     one per named solution (``ekf_forward``, ``ekf_rts``, ``graph_batch``,
+                                       ...): the trajectory at the IMU rate with roll/pitch/heading, 1-sigma
+                                       columns and the bias estimates with their sigmas
+``innovations_<solver>_<kind>.csv``    innovations (filters) or post-fit residuals (smoothers) of gnss_pos,
+                                       gnss_vel, mag, zupt, with predicted sigma, NIS and accepted flag
+``metrics.json``                       errors against the reference per solution (when the run has one)
+``summary.json``                       run facts, motion window, outages, timings and solver statistics
+``report.html``, ``report.md``         the single-run report (when enabled)
+``*.rrd``                              the Rerun recording (when ``output.rerun`` or ``--rerun`` is set)
+=====================================  ======================================================================
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..solution import Innovations, SolverOutput
+from .atomic import staged_directory
+from .native import format_trajectory
+from .tables import format_table
+
+_AXES = {"gnss_pos": ("n", "e", "d"), "gnss_vel": ("n", "e", "d"), "mag": ("x", "y", "z"), "zupt": ("n", "e", "d")}
+_UNITS = {"gnss_pos": "m", "gnss_vel": "mps", "mag": "uT", "zupt": "mps"}
+
+
+def format_innovations(inn: Innovations) -> str:
+    k = inn.residual.shape[1]
+    axes = _AXES.get(inn.kind, tuple(str(i) for i in range(k)))[:k]
+    if len(axes) < k:
+        axes = tuple(str(i) for i in range(k))
+    u = _UNITS.get(inn.kind, "")
+    cols = ["t_s"] + [f"residual_{a}_{u}" for a in axes] + [f"sigma_{a}_{u}" for a in axes] + ["nis", "accepted"]
+    data = np.column_stack([inn.t_s, inn.residual, inn.sigma, inn.nis, inn.accepted.astype(float)])
+    return format_table(cols, data, [f"skinav_graph innovations v1: {inn.kind}",
+                                     "residual = measured - predicted; sigma = sqrt(diag(S)); accepted 0 = rejected by the gate"],
+                        int_columns=("accepted",))
+
+
+def write_solve_outputs(out_dir: str | Path, run, outputs: dict[str, SolverOutput], metrics: dict,
+                        config_text: str, cfg, progress=None) -> tuple[str, ...]:
+    """Write every output of a solve into ``out_dir``; returns the file names written."""
+    from ..pipeline import dumps_json
+    out_dir = Path(out_dir)
+    with staged_directory(out_dir) as stage:
+        (stage / "config_resolved.yaml").write_text(config_text, encoding="utf-8")
+        for solver, out in outputs.items():
+            for name, traj in out.solutions.items():
+                (stage / f"{name}.csv").write_text(
+                    format_trajectory(traj, (f"skinav_graph solution v1: {name} (solver {solver})",), with_euler=True),
+                    encoding="utf-8")
+            for inn in out.innovations:
+                (stage / f"innovations_{solver}_{inn.kind}.csv").write_text(format_innovations(inn), encoding="utf-8")
+        if metrics:
+            (stage / "metrics.json").write_text(dumps_json(metrics), encoding="utf-8")
+        (stage / "summary.json").write_text(dumps_json(summary(run, outputs, metrics)), encoding="utf-8")
+        if cfg.output.exports:
+            from . import export
+            final = list(outputs.values())[-1]
+            for kind in cfg.output.exports:
+                export.write_export(kind, stage / f"{final.final}.{kind if kind != 'csv' else 'export.csv'}",
+                                    final.trajectory, run)
+        if cfg.output.report:
+            from ..report import single
+            single.write_report(stage, run, outputs, metrics)
+        if cfg.output.rerun:
+            from ..viz import recording
+            recording.write_recording(stage / cfg.output.rerun, run, outputs, metrics)
+        files = tuple(sorted(p.name for p in stage.iterdir()))
+    return files
+
+
+def summary(run, outputs: dict[str, SolverOutput], metrics: dict) -> dict:
+    return {
+        "run": {"name": run.name, "imu_samples": len(run.imu), "gnss_fixes_used": len(run.gnss),
+                "gnss_fixes_withheld": 0 if run.gnss_withheld is None else len(run.gnss_withheld),
+                "magnetometer": run.mag is not None, "duration_s": float(run.imu.t_s[-1] - run.imu.t_s[0]),
+                "motion_window_s": [run.motion_start_s, run.motion_end_s],
+                "outages_s": [[w.start_s, w.end_s] for w in run.outages],
+                "origin": {"lat_deg": run.frame.lat0_deg, "lon_deg": run.frame.lon0_deg, "height_m": run.frame.h0_m},
+                "epoch_gpst_unix_s": run.epoch_gpst_unix_s},
+        "solvers": {name: {"solutions": list(out.solutions), "final": out.final, "timings_s": out.timings_s,
+                           "info": out.info,
+                           "rejected": {inn.kind: int((~inn.accepted).sum()) for inn in out.innovations}}
+                    for name, out in outputs.items()},
+        "metrics_available": bool(metrics),
+    }

@@ -1,0 +1,186 @@
+"""One run, end to end: load -> prepare (motion, outages, magnetometer switch) -> solve with each solver ->
+evaluate -> write outputs, report and recording.
+
+This module orchestrates; the core it calls (data, solvers, evaluation) knows nothing of files, and the edge
+modules it calls (io, report, viz) know nothing of solvers.
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .config import RunConfig, load_config, resolved_yaml
+from .data import OutageWindow, Run, apply_outages
+from .errors import ConfigError, SkinavError
+from .settings import from_mapping, to_mapping
+from .solution import SolverOutput
+
+# name -> (module, solve function, settings class, run.yaml section under solve:)
+SOLVERS: dict[str, tuple[str, str, str, str]] = {
+    "graph_batch": ("skinav_graph.graph", "solve_batch", "GraphSettings", "graph"),
+    "graph_isam2": ("skinav_graph.graph", "solve_isam2", "GraphSettings", "graph"),
+    "graph_fixed_lag": ("skinav_graph.graph", "solve_fixed_lag", "GraphSettings", "graph"),
+    "ekf_rts": ("skinav_graph.ekf", "solve", "EkfSettings", "ekf"),
+}
+
+Progress = Callable[[str, float, float], None]
+
+
+def solver_function(name: str):
+    if name not in SOLVERS:
+        raise ConfigError(f"unknown solver {name!r}; known: {', '.join(SOLVERS)}", key_path="solve.solvers")
+    module, func, _, _ = SOLVERS[name]
+    return getattr(importlib.import_module(module), func)
+
+
+def solver_settings(cfg: RunConfig, name: str, file: str | None = None):
+    """The validated settings object of solver ``name`` from the run.yaml section ``solve.<section>``."""
+    module, _, cls_name, section = SOLVERS[name]
+    cls = getattr(importlib.import_module(module), cls_name)
+    return from_mapping(cls, getattr(cfg.solve, section), key_path=f"solve.{section}", file=file)
+
+
+# ---- preparing a run ----------------------------------------------------------------------------------------
+def detect_motion(run: Run) -> tuple[float, float]:
+    """(start, end) of the motion part on the run clock.
+
+    Configured or simulated values win; otherwise the IMU static detector of the alignment module marks the
+    rest phases, and motion spans from the end of the first to the start of the last.
+    """
+    start, end = run.motion_start_s, run.motion_end_s
+    if start is not None and end is not None:
+        return start, end
+    from .alignment import detect_static, static_intervals
+    t = run.imu_b.t_s
+    intervals = static_intervals(detect_static(run.imu_b), t)
+    s, e = float(t[0]), float(t[-1])
+    if intervals and intervals[0][0] == 0:          # the recording starts at rest
+        s = float(t[intervals[0][1] - 1])
+        intervals = intervals[1:]
+    if intervals and intervals[-1][1] == len(t):     # and ends at rest
+        e = float(t[intervals[-1][0]])
+    return (start if start is not None else s), (end if end is not None else e)
+
+
+def outage_windows(cfg: RunConfig, run: Run, motion_start_s: float) -> tuple[OutageWindow, ...]:
+    out = []
+    for i, o in enumerate(cfg.scenario.outages):
+        if o.relative_to == "motion_start":
+            t0 = motion_start_s + o.start_s
+        elif o.relative_to == "run_start":
+            t0 = o.start_s
+        else:
+            if run.epoch_gpst_unix_s is None:
+                raise ConfigError("absolute GPS times need epoch_gpst_unix_s", key_path=f"scenario.outages[{i}].relative_to")
+            t0 = o.start_s - run.epoch_gpst_unix_s
+        w = OutageWindow(t0, t0 + o.duration_s)
+        if w.end_s <= run.gnss.t_s[0] or w.start_s >= run.gnss.t_s[-1]:
+            raise ConfigError(f"window [{w.start_s:.2f}, {w.end_s:.2f}) s lies outside the GNSS data "
+                              f"[{run.gnss.t_s[0]:.2f}, {run.gnss.t_s[-1]:.2f}] s", key_path=f"scenario.outages[{i}]")
+        out.append(w)
+    return tuple(out)
+
+
+def prepare_run(run: Run, cfg: RunConfig) -> Run:
+    """Motion part, outage windows (fixes withheld from the solvers, kept for evaluation), magnetometer switch."""
+    start, end = detect_motion(run)
+    run = run.replace(motion_start_s=start, motion_end_s=end)
+    windows = outage_windows(cfg, run, start)
+    if windows:
+        kept, withheld = apply_outages(run.gnss, windows)
+        run = run.replace(gnss=kept, gnss_withheld=withheld, outages=windows)
+    if not cfg.scenario.use_magnetometer:
+        run = run.replace(mag=None, mag_model=None, mag_calibration=None)
+    return run
+
+
+# ---- solving and evaluating ----------------------------------------------------------------------------------
+def run_solvers(run: Run, names: tuple[str, ...], settings: dict, progress: Progress | None = None
+                ) -> dict[str, SolverOutput]:
+    outputs = {}
+    for name in names:
+        fn = solver_function(name)
+        t0 = time.perf_counter()
+        out = fn(run, settings[name], progress)
+        out.timings_s.setdefault("total", time.perf_counter() - t0)
+        outputs[name] = out
+    return outputs
+
+
+def evaluate_outputs(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfig) -> dict:
+    """metrics.json content: one entry per named solution, in the documented stable layout."""
+    if run.reference is None:
+        return {}
+    from .evaluate import evaluate
+    metrics = {}
+    for out in outputs.values():
+        for sol_name, traj in out.solutions.items():
+            ev = evaluate(traj, run.reference, motion_window=(run.motion_start_s, run.motion_end_s),
+                          windows=run.outages, estimate_boresight=cfg.evaluation.boresight,
+                          estimate_time_offset=cfg.evaluation.time_offset)
+            metrics[sol_name] = ev.metrics
+    return metrics
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    run: Run
+    outputs: dict[str, SolverOutput]
+    metrics: dict
+    out_dir: Path
+    files: tuple[str, ...]
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if dataclasses.is_dataclass(o):
+        return to_mapping(o)
+    return str(o)
+
+
+def dumps_json(data) -> str:
+    return json.dumps(data, indent=2, default=_json_default, allow_nan=True) + "\n"
+
+
+def solve_config(config_path: str | Path, *, solvers: tuple[str, ...] | None = None, out_dir: str | Path | None = None,
+                 rerun: str | None = None, report: bool | None = None, progress: Progress | None = None,
+                 cfg_overrides: Callable[[RunConfig], RunConfig] | None = None) -> SolveResult:
+    """The ``solve`` command as a library call."""
+    from .io import outputs as out_io
+    from .io.loader import load_run
+    config_path = Path(config_path)
+    cfg = load_config(config_path)
+    if cfg_overrides is not None:
+        cfg = cfg_overrides(cfg)
+    if solvers:
+        cfg = dataclasses.replace(cfg, solve=dataclasses.replace(cfg.solve, solvers=tuple(solvers)))
+    if rerun is not None:
+        cfg = dataclasses.replace(cfg, output=dataclasses.replace(cfg.output, rerun=rerun))
+    if report is not None:
+        cfg = dataclasses.replace(cfg, output=dataclasses.replace(cfg.output, report=report))
+    names = cfg.solve.solvers
+    unknown = [n for n in names if n not in SOLVERS]
+    if unknown:
+        raise ConfigError(f"unknown solver {unknown[0]!r}; known: {', '.join(SOLVERS)}", key_path="solve.solvers")
+    settings = {n: solver_settings(cfg, n, str(config_path)) for n in names}
+    out = Path(out_dir) if out_dir is not None else (config_path.resolve().parent / cfg.output.dir)
+
+    run = prepare_run(load_run(cfg, config_path), cfg)
+    outputs = run_solvers(run, names, settings, progress)
+    metrics = evaluate_outputs(run, outputs, cfg)
+    files = out_io.write_solve_outputs(out, run, outputs, metrics, resolved_yaml(cfg), cfg, progress=progress)
+    return SolveResult(run, outputs, metrics, out, files)
+
+
+__all__ = ["SOLVERS", "solve_config", "prepare_run", "run_solvers", "evaluate_outputs", "detect_motion",
+           "outage_windows", "SkinavError", "dumps_json"]
