@@ -14,6 +14,7 @@ from . import __version__
 from .errors import SkinavError
 
 DEMO_SCENARIO, DEMO_SEED = "giant_slalom", 1
+DEMO_SOLVERS = ("graph_batch", "ekf_rts")
 
 
 class _Bars:
@@ -114,7 +115,7 @@ def cmd_demo(args) -> int:
     _log(args.quiet, f"demo run simulated in {time.perf_counter() - t0:.1f} s -> {cfg_path}")
     bars = _Bars(not args.quiet)
     try:
-        res = solve_config(cfg_path, solvers=tuple(args.solver) if args.solver else None, out_dir=out / "solution",
+        res = solve_config(cfg_path, solvers=tuple(args.solver) if args.solver else DEMO_SOLVERS, out_dir=out / "solution",
                            rerun=args.rerun, progress=bars)
     finally:
         bars.close()

@@ -87,6 +87,8 @@ class Mounting:
             if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
                 raise ConfigError("expected a proper 3x3 rotation matrix (orthonormal rows, det +1)",
                                   key_path="mounting.R_body_imu")
+            if np.allclose(R @ R.T, np.eye(3), atol=1e-12):
+                return R
             # re-orthonormalise the few-decimal matrices people copy from configs
             u, _, vt = np.linalg.svd(R)
             return u @ vt
@@ -171,7 +173,9 @@ def _merged(obj, profiles: dict) -> dict:
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
         if f.name != "profile" and v is not None:
-            values[f.name] = list(v) if isinstance(v, tuple) else v
+            if isinstance(v, tuple):   # per-axis values: one number when the axes agree
+                v = v[0] if len(set(v)) == 1 and f.name != "vibration_band_hz" else list(v)
+            values[f.name] = v
     return values
 
 

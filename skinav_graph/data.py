@@ -39,7 +39,7 @@ def _array(name: str, owner: str, value: Any, shape: tuple, *, allow_nan: bool =
         bad = ~np.isfinite(a)
         if bad.any():
             idx = np.argwhere(bad)[0]
-            raise DataError(f"{owner}.{name}: non-finite value {a[tuple(idx)]} at index {tuple(int(i) for i in idx)}")
+            raise DataError(f"{owner}.{name}: non-finite value {float(a[tuple(idx)])} at index {tuple(int(i) for i in idx)}")
     a.setflags(write=False)
     return a
 
@@ -286,7 +286,8 @@ class Trajectory:
             if (np.abs(norm - 1.0) > 1e-6).any():
                 i = int(np.argmax(np.abs(norm - 1.0)))
                 raise DataError(f"{o}.quat_nb_wxyz: quaternion {i} has norm {norm[i]:.6f}, expected 1")
-            q = q / norm[:, None]
+            if (np.abs(norm - 1.0) > 1e-12).any():   # leave unit quaternions bit-identical
+                q = q / norm[:, None]
         object.__setattr__(self, "quat_nb_wxyz", _array("quat_nb_wxyz", o, q, (-1, 4)))
         for name, shape in (("cov_nav", (-1, 9, 9)), ("accel_bias_b", (-1, 3)), ("gyro_bias_b", (-1, 3)),
                             ("sigma_bias", (-1, 6))):

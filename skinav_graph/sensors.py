@@ -77,10 +77,11 @@ class ImuErrorModel:
     vibration_band_hz: tuple[float, float] = (5.0, 50.0)
 
     def __post_init__(self) -> None:
+        # per-axis fields are always 3-tuples; a scalar applies to every axis
         for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, (tuple, list)) and f.name != "vibration_band_hz":
-                object.__setattr__(self, f.name, _vec3(v))
+            if f.type in ("tuple[float, float, float]", tuple[float, float, float]):
+                object.__setattr__(self, f.name, _vec3(getattr(self, f.name)))
+        object.__setattr__(self, "vibration_band_hz", tuple(float(x) for x in self.vibration_band_hz))
 
     def effective_noise_density(self) -> tuple[np.ndarray, np.ndarray]:
         """(accel, gyro) white-noise densities a solver should assume, including ski vibration.

@@ -97,8 +97,8 @@ def _convert(tp, value, f, path: str, file):
         fixed = bool(args) and args[-1] is not Ellipsis
         elem = args[0]
         n = meta.get("length") or (len(args) if fixed else None)
-        if isinstance(value, (int, float)) and not isinstance(value, bool) and elem is float and n:
-            value = [value] * n   # a scalar applies to every axis
+        if not isinstance(value, (list, tuple)) and elem is float and n:
+            value = [_scalar(float, value, meta, path, file)] * n   # a scalar applies to every axis
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"expected a list, got {value!r}", key_path=path, file=file)
         if n is not None and len(value) != n:

@@ -174,7 +174,7 @@ def _plain(x):
     return x
 
 
-def write_run_folder(run: Run, folder: str | Path, *, solve: dict | None = None, header: str = "") -> Path:
+def write_run_folder(folder: str | Path, run: Run, *, solve: dict | None = None, header: str = "") -> Path:
     """Write ``run`` as a native run folder (whole or not at all). Returns the path of its run.yaml.
 
     Withheld fixes are written back with the kept ones; the outage windows in run.yaml withhold them again.

@@ -96,14 +96,14 @@ def read_table(path: str | Path, expected: Sequence[str], *, kind: str,
         bad = ~np.isfinite(col) if name not in nan_ok else np.isinf(col)
         if bad.any():
             i = int(np.argmax(bad))
-            raise InputFileError(path, f"column {name}: non-finite value {col[i]!r}", line=int(line_no[i]))
+            raise InputFileError(path, f"column {name}: non-finite value {float(col[i])!r}", line=int(line_no[i]))
         out[name] = col
     if "t_s" in out:
         d = np.diff(out["t_s"])
         if (d <= 0).any():
             i = int(np.argmax(d <= 0)) + 1
             what = "duplicate" if d[i - 1] == 0 else "decreasing"
-            raise InputFileError(path, f"{what} time stamp {out['t_s'][i]!r} after {out['t_s'][i - 1]!r}: "
+            raise InputFileError(path, f"{what} time stamp {float(out['t_s'][i])!r} after {float(out['t_s'][i - 1])!r}: "
                                        "times must increase strictly", line=int(line_no[i]))
     out["_line"] = line_no
     return out
