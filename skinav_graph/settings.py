@@ -200,5 +200,11 @@ def describe(cls, prefix: str = "") -> list[tuple[str, str, str, str]]:
             lo, hi = f.metadata["range"]
             extra.append(f"range [{'' if lo is None else lo}, {'' if hi is None else hi}]")
         doc = f.metadata.get("doc", "") + (f" ({'; '.join(extra)})" if extra else "")
-        rows.append((path, f"`{to_mapping(default)!r}`".replace("'", ""), f.metadata.get("unit", ""), doc))
+        shown = "required" if default == "required" else _yaml_inline(to_mapping(default))
+        rows.append((path, f"`{shown}`", f.metadata.get("unit", ""), doc))
     return rows
+
+
+def _yaml_inline(value) -> str:
+    import yaml
+    return yaml.safe_dump(value, default_flow_style=True, width=1000).strip().removesuffix("...").strip()
