@@ -126,6 +126,21 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_campaign(args) -> int:
+    from .campaign import run_campaign
+    from .report.tables import tables_markdown
+    bars = _Bars(not args.quiet)
+    try:
+        res = run_campaign(args.config, out_dir=args.out, scheduler=args.scheduler, progress=bars)
+    finally:
+        bars.close()
+    _log(args.quiet, f"campaign {res.config.name}: {len(res.records)} solves in {res.wall_s:.1f} s -> {res.out_dir}")
+    if not args.quiet:
+        print(tables_markdown(res.tables), file=sys.stderr)
+    print(res.out_dir)
+    return 0
+
+
 def cmd_info(args) -> int:
     """Load a run.yaml and its files, check them and print what is there."""
     from .config import load_config
@@ -173,6 +188,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rerun", metavar="FILE.rrd", default=None, help="also write a Rerun recording")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("campaign", help="solve a grid of runs x outages x magnetometer on/off x solvers; "
+                                        "write the paper's tables and the campaign report")
+    s.add_argument("config", help="campaign.yaml")
+    s.add_argument("--out", help="output folder (default: output.dir of the campaign file)")
+    s.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster (tcp://host:port)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_campaign)
 
     s = sub.add_parser("info", help="check a run.yaml and its data files and print a summary")
     s.add_argument("config")

@@ -1,0 +1,228 @@
+"""Campaigns: a grid of runs × GNSS outages × magnetometer on/off × solvers, each cell through the pipeline.
+
+The runs are simulated once (scenarios × seeds) or given as run folders; every cell loads its run, withholds the
+fixes of its outage window, switches the magnetometer, solves with every solver and evaluates. Cells run in
+parallel on the local cores (processes) or on a Dask distributed cluster when a scheduler address is given.
+The results feed the paper's Tables 1–4 (:mod:`skinav_graph.report.tables`).
+"""
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from .config import SOLVER_NAMES, _yaml_load, load_config
+from .errors import ConfigError
+from .settings import from_mapping, setting, to_mapping
+
+
+@dataclass(frozen=True)
+class CampaignRuns:
+    scenarios: tuple[str, ...] = setting((), doc="simulated scenarios (giant_slalom, downhill)")
+    seeds: tuple[int, ...] = setting((1,), doc="seeds; every scenario is simulated with every seed")
+    simulation: dict | None = setting(None, doc="simulation settings for every simulated run (as in simulate --settings)")
+    folders: tuple[str, ...] = setting((), doc="run.yaml files of existing runs, relative to the campaign file")
+
+
+@dataclass(frozen=True)
+class CampaignOutages:
+    durations_s: tuple[float, ...] = setting((0.0, 5.0, 10.0, 15.0), unit="s",
+                                             doc="outage lengths; 0 means GNSS updates throughout")
+    start_after_motion_s: tuple[float, float] = setting((10.0, 15.0), unit="s",
+                                                        doc="outages start this long after motion starts; runs are "
+                                                            "spread evenly over the range")
+
+
+@dataclass(frozen=True)
+class CampaignOutput:
+    dir: str = setting("campaign_out", doc="output folder, relative to the campaign file (overridden by --out)")
+    report: bool = setting(True, doc="write the campaign report (HTML + Markdown)")
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    name: str = setting(doc="campaign name")
+    runs: CampaignRuns = setting(default_factory=CampaignRuns, doc="the runs")
+    outages: CampaignOutages = setting(default_factory=CampaignOutages, doc="GNSS outage scenarios")
+    magnetometer: tuple[bool, ...] = setting((False, True), doc="solve without and/or with magnetometer updates")
+    solvers: tuple[str, ...] = setting(("graph_batch", "ekf_rts"), doc="solvers", choices=SOLVER_NAMES)
+    solve: dict | None = setting(None, doc="solver settings sections (ekf:, graph:) as in run.yaml solve:")
+    rms_table_magnetometer: bool = setting(False, doc="Table 4 (RMS per run) uses the runs solved with this "
+                                                      "magnetometer setting and no outage (the paper: without)")
+    workers: int = setting(0, doc="parallel local worker processes; 0 = one per core", range=(0, 256))
+    scheduler: str | None = setting(None, doc="Dask scheduler address (tcp://host:port) to run the grid on a cluster")
+    output: CampaignOutput = setting(default_factory=CampaignOutput, doc="outputs")
+
+
+def load_campaign(path: str | Path) -> CampaignConfig:
+    path = Path(path)
+    data = _yaml_load(path)
+    if not isinstance(data, dict):
+        raise ConfigError("expected a mapping at the top level of the campaign file", file=path)
+    cfg = from_mapping(CampaignConfig, data, file=str(path))
+    if not cfg.runs.scenarios and not cfg.runs.folders:
+        raise ConfigError("give scenarios to simulate or run folders", key_path="runs", file=str(path))
+    if not cfg.magnetometer or not cfg.solvers or not cfg.outages.durations_s:
+        raise ConfigError("magnetometer, solvers and outages.durations_s need at least one entry", file=str(path))
+    lo, hi = cfg.outages.start_after_motion_s
+    if hi < lo:
+        raise ConfigError("expected [earliest, latest]", key_path="outages.start_after_motion_s", file=str(path))
+    if cfg.runs.scenarios:
+        from .sim import SCENARIOS, SimulationSettings
+        for i, s in enumerate(cfg.runs.scenarios):
+            if s not in SCENARIOS:
+                raise ConfigError(f"unknown scenario {s!r}; known: {', '.join(SCENARIOS)}",
+                                  key_path=f"runs.scenarios[{i}]", file=str(path))
+        from_mapping(SimulationSettings, cfg.runs.simulation, key_path="runs.simulation", file=str(path))
+    return cfg
+
+
+# ---- the grid -------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Cell:
+    """One solve of the grid: a run with one outage and one magnetometer setting, every solver."""
+
+    run_label: str
+    run_yaml: str
+    outage_s: float
+    outage_start_s: float
+    magnetometer: bool
+    solvers: tuple[str, ...]
+    solve: dict | None
+
+
+def grid(cfg: CampaignConfig, run_yamls: dict[str, str]) -> list[Cell]:
+    lo, hi = cfg.outages.start_after_motion_s
+    cells = []
+    labels = list(run_yamls)
+    for i, label in enumerate(labels):
+        start = lo if len(labels) == 1 else lo + (hi - lo) * i / (len(labels) - 1)
+        for dur in cfg.outages.durations_s:
+            for mag in cfg.magnetometer:
+                cells.append(Cell(label, run_yamls[label], float(dur), float(start), bool(mag), cfg.solvers, cfg.solve))
+    return cells
+
+
+def solve_cell(cell: Cell) -> dict:
+    """Run one cell (in a worker process or on a Dask worker). Returns a plain-data record."""
+    from .io.loader import load_run
+    from .pipeline import evaluate_outputs, prepare_run, run_solvers, solver_settings
+    t0 = time.perf_counter()
+    cfg = load_config(cell.run_yaml)
+    outages = ()
+    if cell.outage_s > 0:
+        outages = (dict(start_s=cell.outage_start_s, duration_s=cell.outage_s, relative_to="motion_start"),)
+    data = to_mapping(cfg)
+    data["scenario"] = {"outages": list(outages), "use_magnetometer": cell.magnetometer}
+    data["solve"] = {"solvers": list(cell.solvers), **(cell.solve or {})}
+    from .config import config_from_dict
+    cfg = config_from_dict(data, file=cell.run_yaml)
+    settings = {n: solver_settings(cfg, n, cell.run_yaml) for n in cell.solvers}
+    run = load_run(cfg, cell.run_yaml)
+    if cell.magnetometer and run.mag is None:
+        raise ConfigError("this run has no magnetometer, so it cannot be solved with magnetometer updates",
+                          key_path="magnetometer", file=cell.run_yaml)
+    run = prepare_run(run, cfg)
+    outputs = run_solvers(run, cell.solvers, settings)
+    metrics = evaluate_outputs(run, outputs, cfg)
+    if not metrics:
+        raise ConfigError("a campaign needs runs with a reference trajectory (inputs.reference)", file=cell.run_yaml)
+    return {"run": cell.run_label, "outage_s": cell.outage_s, "outage_start_s": cell.outage_start_s,
+            "magnetometer": cell.magnetometer,
+            "solutions": {name: m for name, m in metrics.items()},
+            "final": {solver: out.final for solver, out in outputs.items()},
+            "timings_s": {solver: out.timings_s for solver, out in outputs.items()},
+            "wall_s": time.perf_counter() - t0}
+
+
+def _simulate_to_folder(scenario: str, seed: int, simulation: dict | None, folder: str) -> str:
+    from .io.loader import write_run_folder
+    from .sim import SimulationSettings, simulate
+    settings = from_mapping(SimulationSettings, simulation, key_path="runs.simulation")
+    return str(write_run_folder(folder, simulate(scenario, seed=seed, settings=settings)))
+
+
+def _executor(cfg: CampaignConfig, scheduler: str | None):
+    """(submit, as_completed, close) for local processes or a Dask cluster."""
+    address = scheduler if scheduler is not None else cfg.scheduler
+    if address:
+        try:
+            from distributed import Client, as_completed as dask_completed
+        except ImportError:
+            raise ConfigError("a Dask scheduler was given but dask.distributed is not installed "
+                              "(pip install 'skinav_graph[campaign]')", key_path="scheduler") from None
+        try:
+            client = Client(address, timeout="10s")
+        except OSError as err:
+            raise ConfigError(f"cannot reach the Dask scheduler at {address}: {err}", key_path="scheduler") from None
+        return client.submit, (lambda futs: dask_completed(futs)), client.close
+    workers = cfg.workers or os.cpu_count() or 1
+    pool = ProcessPoolExecutor(max_workers=workers)
+    return pool.submit, as_completed, pool.shutdown
+
+
+def _run_all(submit, completed, fn, items, desc: str, progress) -> list:
+    futures = {submit(fn, *args): k for k, args in enumerate(items)}
+    results = [None] * len(items)
+    done = 0
+    if progress:
+        progress(desc, 0, len(items))
+    for fut in completed(list(futures)):
+        results[futures[fut]] = fut.result()
+        done += 1
+        if progress:
+            progress(desc, done, len(items))
+    return results
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    config: CampaignConfig
+    records: list[dict]
+    tables: dict
+    out_dir: Path
+    wall_s: float
+
+
+def run_campaign(path: str | Path, *, out_dir: str | Path | None = None, scheduler: str | None = None,
+                 progress: Callable[[str, float, float], None] | None = None) -> CampaignResult:
+    """The ``campaign`` command as a library call: simulate, solve the grid, write tables (and the report)."""
+    from .io.atomic import staged_directory
+    from .report import tables as tables_mod
+    path = Path(path)
+    cfg = load_campaign(path)
+    base = path.resolve().parent
+    out = Path(out_dir) if out_dir is not None else base / cfg.output.dir
+    t0 = time.perf_counter()
+    submit, completed, close = _executor(cfg, scheduler)
+    try:
+        with staged_directory(out) as stage:
+            run_yamls: dict[str, str] = {}
+            sims = [(s, seed) for s in cfg.runs.scenarios for seed in cfg.runs.seeds]
+            if sims:
+                # the runs live in the final folder; workers write them there via the stage, whose path we pass
+                items = [(s, seed, cfg.runs.simulation, str(stage / "runs" / f"{s}_seed{seed}")) for s, seed in sims]
+                paths = _run_all(submit, completed, _simulate_to_folder, items, "simulating runs", progress)
+                run_yamls.update({f"{s}_seed{seed}": p for (s, seed), p in zip(sims, paths)})
+            for f in cfg.runs.folders:
+                p = Path(f) if Path(f).is_absolute() else base / f
+                if not p.exists():
+                    raise ConfigError(f"run file {p} not found", key_path="runs.folders", file=str(path))
+                run_yamls[p.parent.name if p.name == "run.yaml" else p.stem] = str(p)
+            cells = grid(cfg, run_yamls)
+            records = _run_all(submit, completed, solve_cell, [(c,) for c in cells], "solving the grid", progress)
+            tables = tables_mod.campaign_tables(records, rms_magnetometer=cfg.rms_table_magnetometer)
+            wall = time.perf_counter() - t0
+            tables_mod.write_campaign_tables(stage, cfg.name, tables, records, wall_s=wall)
+            if cfg.output.report:
+                from .report import campaign_report
+                campaign_report.write_campaign_report(stage, cfg, records, tables)
+    finally:
+        close()
+    return CampaignResult(cfg, records, tables, out, time.perf_counter() - t0)
+
+
+__all__ = ["CampaignConfig", "load_campaign", "grid", "solve_cell", "run_campaign", "Cell"]
