@@ -35,7 +35,7 @@ def test_split_times_on_a_straight_constant_speed_path(heading_deg):
     np.testing.assert_allclose(s.speed_mps[:3], 12.0)
     np.testing.assert_allclose(s.lateral_m[:3], 2.0, atol=1e-9)   # the path runs 2 m right of the gates
     d = s.to_dict()["gates"]
-    assert d[0]["name"] == "G1" and d[3]["t_s"] is None and d[2]["split_s"] == pytest.approx(5.0)
+    assert d[0]["name"] == "G1" and np.isnan(d[3]["t_s"]) and d[2]["split_s"] == pytest.approx(5.0)
 
 
 def test_zigzag_gates_use_the_averaged_course_direction():

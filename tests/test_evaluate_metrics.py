@@ -78,7 +78,7 @@ def test_windowed_maxima():
     # a window without samples in the overlap has no maximum
     far = evaluate(from_arrays(t, sol, vel, R), from_arrays(t, pos, vel, R), windows=(OutageWindow(50.0, 55.0),),
                    estimate_boresight=False)
-    assert far.metrics["outage_max"]["e"] is None
+    assert np.isnan(far.metrics["outage_max"]["e"])
 
 
 def _random_covariances(rng, n):
@@ -152,8 +152,10 @@ def test_metrics_layout_is_stable_and_json_ready():
     np.testing.assert_allclose(ev.errors.sigma[:, :6], 0.1)
     # without covariance and windows: no outage_max, consistency entries are null
     bare = evaluate(trajectory(t), trajectory(t)).metrics
-    assert "outage_max" not in bare and bare["nees"] == {"mean": None, "dof": 9, "fraction_in_95": None}
-    assert all(v is None for v in bare["norm_rms"].values())
+    assert "outage_max" not in bare and bare["nees"]["dof"] == 9
+    assert np.isnan(bare["nees"]["mean"]) and np.isnan(bare["nees"]["fraction_in_95"])
+    assert all(np.isnan(v) for v in bare["norm_rms"].values())
+    assert all(type(v) is float for g in ("rms", "max", "norm_rms") for v in bare[g].values())
 
 
 def test_only_the_overlap_is_scored():

@@ -44,7 +44,7 @@ def test_known_offset_gives_known_metrics_and_drops_points_outside():
     assert m["max"]["3d"] == pytest.approx(1.3, abs=1e-4)
     assert m["outage_max"]["h"] == pytest.approx(1.2, abs=1e-4)
     assert m["samples"] == 20 and m["dropped"] == 5 and m["window_s"] == [0.5, 19.5]
-    assert m["nees"] == {"mean": None, "dof": 3, "fraction_in_95": None}
+    assert m["nees"]["dof"] == 3 and np.isnan(m["nees"]["mean"]) and np.isnan(m["nees"]["fraction_in_95"])
 
 
 def test_point_nees_includes_the_attitude_through_the_lever_arm():

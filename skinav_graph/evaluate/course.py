@@ -67,7 +67,7 @@ class GateSplits:
     directions_ne: np.ndarray
 
     def to_dict(self) -> dict:
-        """JSON-ready: {"gates": [{"name", "t_s", "split_s", "section_s", "speed_mps", "lateral_m"}, ...]}."""
+        """{"gates": [{"name", "t_s", "split_s", "section_s", "speed_mps", "lateral_m"}, ...]}, NaN if not crossed."""
         return {"gates": [{"name": n, "t_s": json_float(t), "split_s": json_float(s), "section_s": json_float(c),
                            "speed_mps": json_float(v), "lateral_m": json_float(l)}
                           for n, t, s, c, v, l in zip(self.names, self.t_s, self.split_s, self.section_s,

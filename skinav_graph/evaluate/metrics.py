@@ -132,10 +132,11 @@ def chi2_bounds(dof: int, probability: float = 0.95) -> tuple[float, float]:
     return float(chi2.ppf(a, dof)), float(chi2.ppf(1.0 - a, dof))
 
 
-def json_float(x) -> float | None:
-    """A JSON-ready float: NaN and infinities become None."""
+def json_float(x) -> float:
+    """A plain Python float for metrics.json; undefined values are NaN (json.dumps writes NaN, and the
+    campaign tables aggregate with nanmax/nanmean), infinities too."""
     x = float(x)
-    return x if np.isfinite(x) else None
+    return x if np.isfinite(x) else float("nan")
 
 
 def rms(values: np.ndarray) -> np.ndarray:
@@ -149,7 +150,7 @@ def max_abs(values: np.ndarray) -> np.ndarray:
     return np.max(np.abs(v), axis=0) if len(v) else np.full(v.shape[1], np.nan)
 
 
-def by_key(values: np.ndarray, keys: tuple[str, ...] = ERROR_KEYS) -> dict[str, float | None]:
+def by_key(values: np.ndarray, keys: tuple[str, ...] = ERROR_KEYS) -> dict[str, float]:
     return {k: json_float(v) for k, v in zip(keys, values)}
 
 
@@ -164,9 +165,9 @@ def norm_rms(values: np.ndarray, sigma: np.ndarray) -> np.ndarray:
 
 
 def nees_summary(nees_values: np.ndarray | None, dof: int) -> dict:
-    """{"mean", "dof", "fraction_in_95"}; None values without a covariance or samples."""
+    """{"mean", "dof", "fraction_in_95"}; NaN values without a covariance or samples."""
     if nees_values is None or len(nees_values) == 0:
-        return {"mean": None, "dof": dof, "fraction_in_95": None}
+        return {"mean": float("nan"), "dof": dof, "fraction_in_95": float("nan")}
     lo, hi = chi2_bounds(dof)
     v = np.asarray(nees_values, float)
     return {"mean": json_float(v.mean()), "dof": dof, "fraction_in_95": json_float(np.mean((v >= lo) & (v <= hi)))}

@@ -53,7 +53,7 @@ def evaluate_points(solution: Trajectory, ref_t_s, ref_pos_n, *, lever_arm_b_m=N
 
     ``metrics``: {"rms": {e, n, h, horizontal, 3d}, "max": {..}, "outage_max": {..} (only with windows: the
     points inside them), "norm_rms": {e, n, h}, "nees": {"mean", "dof": 3, "fraction_in_95"},
-    "samples": M, "dropped": k, "window_s": [t0, t1]}; metres; None where undefined.
+    "samples": M, "dropped": k, "window_s": [t0, t1]}; metres; NaN where undefined.
     """
     t = np.asarray(ref_t_s, float)
     p_ref = np.asarray(ref_pos_n, float)
@@ -101,7 +101,7 @@ def evaluate_points(solution: Trajectory, ref_t_s, ref_pos_n, *, lever_arm_b_m=N
             inside |= w.contains(tk)
         metrics["outage_max"] = by_key(max_abs(s[inside]), POINT_KEYS)
     metrics["norm_rms"] = (by_key(norm_rms(enh, sigma), POINT_NORM_KEYS) if sigma is not None
-                           else {k: None for k in POINT_NORM_KEYS})
+                           else {k: float("nan") for k in POINT_NORM_KEYS})
     metrics["nees"] = nees_summary(nees_values, 3)
     metrics["samples"] = int(keep.sum())
     metrics["dropped"] = int((~keep).sum())

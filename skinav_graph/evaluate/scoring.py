@@ -78,7 +78,8 @@ def evaluate(solution: Trajectory, reference: Trajectory, *,
 
     ``max`` is the maximum |error|; ``norm_rms`` the RMS of error/σ; ``nees.fraction_in_95`` the fraction of
     samples whose NEES lies inside the two-sided 95 % χ²(9) bounds; ``window_s`` the first and last scored
-    solution time. Values are None where undefined (no covariance; no sample inside the windows).
+    solution time. Values are NaN where undefined (no covariance; no sample inside the windows); all numbers are
+    plain Python floats/ints.
     """
     offset = 0.0
     if estimate_time_offset:
@@ -119,7 +120,7 @@ def evaluate(solution: Trajectory, reference: Trajectory, *,
             inside |= win.contains(t)
         metrics["outage_max"] = by_key(max_abs(values[inside]))
     metrics["norm_rms"] = (by_key(norm_rms(w, sigma[in_window])) if sigma is not None
-                           else {k: None for k in ERROR_KEYS})
+                           else {k: float("nan") for k in ERROR_KEYS})
     metrics["nees"] = nees_summary(None if nees_values is None else nees_values[in_window], NAV_DOF)
     metrics["boresight_deg"] = [json_float(a) for a in np.degrees(euler_from_R(R_ref_sol))]
     metrics["time_offset_s"] = json_float(offset)
