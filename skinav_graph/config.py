@@ -211,8 +211,14 @@ class Motion:
 
 @dataclass(frozen=True)
 class Evaluation:
-    boresight: bool = setting(True, doc="estimate one constant rotation between reference and solution body frames")
+    boresight: bool = setting(True, doc="estimate one constant rotation between reference and solution body frames "
+                                        "(the paper's Eq. 5; simulated runs switch it off: their frames coincide by "
+                                        "construction, and an estimate would absorb constant attitude errors)")
     time_offset: bool = setting(False, doc="estimate a constant time offset between reference and solution")
+    max_time_offset_s: float = setting(0.2, doc="search range of the time-offset estimate", unit="s", range=(0.0, 10.0),
+                                       open_low=True)
+    interpolation: str = setting("cubic", doc="interpolation of the reference to the solution times",
+                                 choices=("cubic", "linear"))
 
 
 @dataclass(frozen=True)

@@ -124,7 +124,9 @@ def evaluate_outputs(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfig)
         for sol_name, traj in out.solutions.items():
             ev = evaluate(traj, run.reference, motion_window=(run.motion_start_s, run.motion_end_s),
                           windows=run.outages, estimate_boresight=cfg.evaluation.boresight,
-                          estimate_time_offset=cfg.evaluation.time_offset)
+                          estimate_time_offset=cfg.evaluation.time_offset,
+                          max_time_offset_s=cfg.evaluation.max_time_offset_s,
+                          interpolation=cfg.evaluation.interpolation)
             metrics[sol_name] = ev.metrics
     return metrics
 

@@ -121,7 +121,8 @@ def load_run(cfg: RunConfig, config_path: str | Path) -> Run:
 
 
 # ---- writing -------------------------------------------------------------------------------------------------
-def run_config_mapping(run: Run, *, solve: dict | None = None, output_dir: str = "out") -> dict:
+def run_config_mapping(run: Run, *, solve: dict | None = None, output_dir: str = "out",
+                       evaluation: dict | None = None) -> dict:
     """The run.yaml content of a native folder holding ``run`` (files named as :func:`write_run_folder` writes)."""
     profiles = run.metadata.get("profiles", {}) if isinstance(run.metadata.get("profiles"), dict) else {}
     inputs = {"imu": {"file": "imu.csv", "format": "native"}, "gnss": {"file": "gnss.csv", "format": "native"}}
@@ -148,6 +149,8 @@ def run_config_mapping(run: Run, *, solve: dict | None = None, output_dir: str =
                                  for w in run.outages]},
         "output": {"dir": output_dir},
     }
+    if evaluation:
+        data["evaluation"] = evaluation
     if run.mag_calibration is not None:
         data["mag_calibration"] = {"hard_iron_uT": run.mag_calibration.hard_iron_uT.tolist(),
                                    "soft_iron": run.mag_calibration.soft_iron.tolist()}
@@ -174,14 +177,17 @@ def _plain(x):
     return x
 
 
-def write_run_folder(folder: str | Path, run: Run, *, solve: dict | None = None, header: str = "") -> Path:
+def write_run_folder(folder: str | Path, run: Run, *, solve: dict | None = None, header: str = "",
+                     evaluation: dict | None = None) -> Path:
     """Write ``run`` as a native run folder (whole or not at all). Returns the path of its run.yaml.
 
     Withheld fixes are written back with the kept ones; the outage windows in run.yaml withhold them again.
     """
     from ..config import config_from_dict
     gnss = run.gnss if run.gnss_withheld is None else run.gnss.merged(run.gnss_withheld)
-    mapping = run_config_mapping(run, solve=solve)
+    if evaluation is None and run.metadata.get("simulated"):
+        evaluation = {"boresight": False}   # the simulated truth is in the solvers' body frame by construction
+    mapping = run_config_mapping(run, solve=solve, evaluation=evaluation)
     config_from_dict(mapping)        # what we write must load: fail before anything is on disk
     folder = Path(folder)
     with staged_directory(folder) as stage:
