@@ -23,7 +23,7 @@ import numpy as np
 
 from .data import ImuSamples
 from .earth import E2, A_M, OMEGA_IE_RADPS, LocalFrame, R_en, normal_gravity_mps2
-from .rotations import cross3, exp_so3_single, left_jacobian_so3_single, skew
+from .rotations import cross3, exp_so3, exp_so3_single, left_jacobian_so3_single, skew
 
 
 @dataclass
@@ -136,4 +136,53 @@ def integrate(frame: LocalFrame, imu: ImuSamples, start_index: int, pos_n: np.nd
     return pos, np.einsum("kij,kj->ki", R_nl, vel_l), R_nl @ R_lb
 
 
-__all__ = ["LocalLevelState", "from_n", "to_n", "frame_rates", "step", "integrate", "skew"]
+
+
+def _quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product of (..., 4) wxyz quaternion stacks."""
+    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([pw * qw - px * qx - py * qy - pz * qz,
+                     pw * qx + px * qw + py * qz - pz * qy,
+                     pw * qy - px * qz + py * qw + pz * qx,
+                     pw * qz + px * qy - py * qx + pz * qw], axis=-1)
+
+
+def body_attitudes(imu: ImuSamples, start_index: int, stop_index: int, R0_nb: np.ndarray,
+                   gyro_bias_b: np.ndarray, earth_rate_n: np.ndarray) -> np.ndarray:
+    """Attitude R_nb at samples start..stop-1 from R0_nb at ``start_index`` by the bias-corrected gyros alone.
+
+    R(t_k) = Exp(-ω_ie (t_k - t_0)) R0 ΔR_1 ⋯ ΔR_k with ΔR_m = Exp((ω_m - b) dt_m): exact in the Earth-fixed
+    frame n; the transport rate (v/R ≈ 3e-6 rad/s at 20 m/s) is left out, so use it near rest or over short
+    spans (alignment). The running product is a log-depth parallel scan, so 10⁵ samples take milliseconds.
+    """
+    n = stop_index - start_index
+    theta = (imu.angular_rate_b[start_index + 1:stop_index] - np.asarray(gyro_bias_b, float)) \
+        * imu.dt_s[start_index + 1:stop_index, None]
+    a = np.linalg.norm(theta, axis=1)
+    half = 0.5 * a
+    s = np.where(a > 1e-12, np.sin(half) / np.where(a > 1e-12, a, 1.0), 0.5 - a**2 / 48.0)
+    q = np.concatenate([np.cos(half)[:, None], theta * s[:, None]], axis=1)
+    shift = 1
+    while shift < len(q):      # Hillis–Steele inclusive scan: q[i] <- q[i-shift] ⊗ q[i]
+        q = np.concatenate([q[:shift], _quat_mul(q[:-shift], q[shift:])], axis=0)
+        shift *= 2
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    rel = np.empty((n, 3, 3))
+    rel[0] = np.eye(3)
+    rel[1:, 0, 0] = 1 - 2 * (y * y + z * z)
+    rel[1:, 0, 1] = 2 * (x * y - w * z)
+    rel[1:, 0, 2] = 2 * (x * z + w * y)
+    rel[1:, 1, 0] = 2 * (x * y + w * z)
+    rel[1:, 1, 1] = 1 - 2 * (x * x + z * z)
+    rel[1:, 1, 2] = 2 * (y * z - w * x)
+    rel[1:, 2, 0] = 2 * (x * z - w * y)
+    rel[1:, 2, 1] = 2 * (y * z + w * x)
+    rel[1:, 2, 2] = 1 - 2 * (x * x + y * y)
+    t = imu.t_s[start_index:stop_index] - imu.t_s[start_index]
+    earth = exp_so3(-np.outer(t, np.asarray(earth_rate_n, float)))
+    return earth @ np.asarray(R0_nb, float) @ rel
+
+
+__all__ = ["LocalLevelState", "from_n", "to_n", "frame_rates", "step", "integrate", "body_attitudes", "skew"]
