@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .data import ImuSamples
-from .earth import E2, A_M, OMEGA_IE_RADPS, LocalFrame, R_en, normal_gravity_mps2
-from .rotations import cross3, exp_so3, exp_so3_single, left_jacobian_so3_single, skew
+from .earth import (A_M, B_M, E2, F, GAMMA_E_MPS2, GAMMA_P_MPS2, GM_M3PS2, OMEGA_IE_RADPS, LocalFrame, R_en)
+from .rotations import exp_so3, skew
 
 
 @dataclass
@@ -55,10 +55,22 @@ def to_n(frame: LocalFrame, s: LocalLevelState) -> tuple[np.ndarray, np.ndarray,
     return pos_n, R_nl @ s.vel_l, R_nl @ s.R_lb
 
 
+_GAMMA_E = GAMMA_E_MPS2
+_K_S = (B_M * GAMMA_P_MPS2) / (A_M * GAMMA_E_MPS2) - 1.0
+_M_G = OMEGA_IE_RADPS**2 * A_M**2 * B_M / GM_M3PS2
+
+
 def _radii(lat: float) -> tuple[float, float]:
     s2 = math.sin(lat) ** 2
     w = math.sqrt(1.0 - E2 * s2)
     return A_M * (1.0 - E2) / w**3, A_M / w
+
+
+def gravity_scalar(lat: float, h: float) -> float:
+    """:func:`skinav_graph.earth.normal_gravity_mps2` for Python floats (hot loops)."""
+    s2 = math.sin(lat) ** 2
+    g0 = _GAMMA_E * (1.0 + _K_S * s2) / math.sqrt(1.0 - E2 * s2)
+    return g0 * (1.0 - 2.0 / A_M * (1.0 + F + _M_G - 2.0 * F * s2) * h + 3.0 / A_M**2 * h * h)
 
 
 def frame_rates(lat: float, h: float, vel_l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -69,37 +81,110 @@ def frame_rates(lat: float, h: float, vel_l: np.ndarray) -> tuple[np.ndarray, np
     return w_ie, w_en
 
 
+def step_tuple(s: tuple, fx: float, fy: float, fz: float, wx: float, wy: float, wz: float, dt: float):
+    """One IMU sample on a flat state tuple (lat, lon, h, v_N, v_E, v_D, R_lb row-major): the mechanization
+    in scalar arithmetic, ~10x faster than numpy on 3-vectors. Returns (new state, Δv_sf) where Δv_sf is the
+    specific-force velocity increment in the local-level frame (the EKF's transition matrix uses it)."""
+    lat, lon, h, vn, ve, vd, r00, r01, r02, r10, r11, r12, r20, r21, r22 = s
+    # body increments: θ = ω dt; Δv_b = J(θ) f dt (sculling), Exp(θ) by Rodrigues
+    tx, ty, tz = wx * dt, wy * dt, wz * dt
+    a2 = tx * tx + ty * ty + tz * tz
+    if a2 < 1e-8:
+        j1, j2 = 0.5 - a2 / 24.0, 1.0 / 6.0 - a2 / 120.0
+        e1, e2 = 1.0 - a2 / 6.0, 0.5 - a2 / 24.0
+    else:
+        a = math.sqrt(a2)
+        sa, ca = math.sin(a), math.cos(a)
+        j1, j2 = (1.0 - ca) / a2, (a - sa) / (a2 * a)
+        e1, e2 = sa / a, (1.0 - ca) / a2
+    ux, uy, uz = fx * dt, fy * dt, fz * dt
+    cx, cy, cz = ty * uz - tz * uy, tz * ux - tx * uz, tx * uy - ty * ux          # θ × u
+    ccx, ccy, ccz = ty * cz - tz * cy, tz * cx - tx * cz, tx * cy - ty * cx     # θ × (θ × u)
+    bx, by, bz = ux + j1 * cx + j2 * ccx, uy + j1 * cy + j2 * ccy, uz + j1 * cz + j2 * ccz
+    dvn = r00 * bx + r01 * by + r02 * bz
+    dve = r10 * bx + r11 * by + r12 * bz
+    dvd = r20 * bx + r21 * by + r22 * bz
+
+    # frame rates at the start; the frame turns while the force acts
+    sl, cl = math.sin(lat), math.cos(lat)
+    w_ = math.sqrt(1.0 - E2 * sl * sl)
+    RN = A_M / w_
+    RM = RN * (1.0 - E2) / (w_ * w_)
+    rmh, rnh = RM + h, RN + h
+    win = OMEGA_IE_RADPS * cl + ve / rnh
+    wie = -vn / rmh
+    wid = -OMEGA_IE_RADPS * sl - ve * sl / cl / rnh
+    hx, hy, hz = 0.5 * win * dt, 0.5 * wie * dt, 0.5 * wid * dt
+    dvn, dve, dvd = (dvn - (hy * dvd - hz * dve), dve - (hz * dvn - hx * dvd), dvd - (hx * dve - hy * dvn))
+
+    # gravity and Coriolis at the interval midpoint (position and velocity extrapolated half a step)
+    lat_mid = lat + 0.5 * vn * dt / rmh
+    g = gravity_scalar(lat_mid, h - 0.5 * vd * dt)
+    mn, me, md = vn + 0.5 * dvn, ve + 0.5 * dve, vd + 0.5 * (dvd + g * dt)
+    sm, cm = math.sin(lat_mid), math.cos(lat_mid)
+    wm_ = math.sqrt(1.0 - E2 * sm * sm)
+    RNm = A_M / wm_
+    RMm = RNm * (1.0 - E2) / (wm_ * wm_)
+    ien, ied = OMEGA_IE_RADPS * cm, -OMEGA_IE_RADPS * sm
+    enn, ene, end = me / (RNm + h), -mn / (RMm + h), -me * sm / cm / (RNm + h)
+    kx, ky, kz = 2.0 * ien + enn, ene, 2.0 * ied + end
+    vn1 = vn + dvn - (ky * md - kz * me) * dt
+    ve1 = ve + dve - (kz * mn - kx * md) * dt
+    vd1 = vd + dvd + (g - (kx * me - ky * mn)) * dt
+
+    # position by the trapezoid of the velocity
+    an, ae, ad = 0.5 * (vn + vn1), 0.5 * (ve + ve1), 0.5 * (vd + vd1)
+    h1 = h - ad * dt
+    h_avg = 0.5 * (h + h1)
+    lat1 = lat + an / (RM + h_avg) * dt
+    lat_avg = 0.5 * (lat + lat1)
+    sa_ = math.sin(lat_avg)
+    wa_ = math.sqrt(1.0 - E2 * sa_ * sa_)
+    RNa = A_M / wa_
+    RMa = RNa * (1.0 - E2) / (wa_ * wa_)
+    lat1 = lat + an / (RMa + h_avg) * dt
+    lon1 = lon + ae / ((RNa + h_avg) * math.cos(lat_avg)) * dt
+
+    # attitude: R' = Exp(-ω_in dt) R Exp(θ); the frame angle (~1e-6 rad) to second order
+    q00, q01, q02 = 1.0 - e2 * (ty * ty + tz * tz), -e1 * tz + e2 * tx * ty, e1 * ty + e2 * tx * tz
+    q10, q11, q12 = e1 * tz + e2 * tx * ty, 1.0 - e2 * (tx * tx + tz * tz), -e1 * tx + e2 * ty * tz
+    q20, q21, q22 = -e1 * ty + e2 * tx * tz, e1 * tx + e2 * ty * tz, 1.0 - e2 * (tx * tx + ty * ty)
+    p00 = r00 * q00 + r01 * q10 + r02 * q20
+    p01 = r00 * q01 + r01 * q11 + r02 * q21
+    p02 = r00 * q02 + r01 * q12 + r02 * q22
+    p10 = r10 * q00 + r11 * q10 + r12 * q20
+    p11 = r10 * q01 + r11 * q11 + r12 * q21
+    p12 = r10 * q02 + r11 * q12 + r12 * q22
+    p20 = r20 * q00 + r21 * q10 + r22 * q20
+    p21 = r20 * q01 + r21 * q11 + r22 * q21
+    p22 = r20 * q02 + r21 * q12 + r22 * q22
+    px, py, pz = -(ien + enn) * dt, -ene * dt, -(ied + end) * dt       # frame rotation vector, negated
+    hxx, hyy, hzz = 0.5 * px * px, 0.5 * py * py, 0.5 * pz * pz
+    f00, f01, f02 = 1.0 - hyy - hzz, -pz + 0.5 * px * py, py + 0.5 * px * pz
+    f10, f11, f12 = pz + 0.5 * px * py, 1.0 - hxx - hzz, -px + 0.5 * py * pz
+    f20, f21, f22 = -py + 0.5 * px * pz, px + 0.5 * py * pz, 1.0 - hxx - hyy
+    return ((lat1, lon1, h1, vn1, ve1, vd1,
+             f00 * p00 + f01 * p10 + f02 * p20, f00 * p01 + f01 * p11 + f02 * p21, f00 * p02 + f01 * p12 + f02 * p22,
+             f10 * p00 + f11 * p10 + f12 * p20, f10 * p01 + f11 * p11 + f12 * p21, f10 * p02 + f11 * p12 + f12 * p22,
+             f20 * p00 + f21 * p10 + f22 * p20, f20 * p01 + f21 * p11 + f22 * p21, f20 * p02 + f21 * p12 + f22 * p22),
+            (dvn, dve, dvd))
+
+
+def state_tuple(s: LocalLevelState) -> tuple:
+    return (s.lat_rad, s.lon_rad, s.h_m, *map(float, s.vel_l), *map(float, np.asarray(s.R_lb).ravel()))
+
+
+def state_from_tuple(x: tuple) -> LocalLevelState:
+    return LocalLevelState(x[0], x[1], x[2], np.array(x[3:6]), np.array(x[6:15]).reshape(3, 3))
+
+
 def step(s: LocalLevelState, specific_force_b: np.ndarray, angular_rate_b: np.ndarray, dt: float) -> LocalLevelState:
     """Advance ``s`` by one IMU sample of length ``dt``; returns a new state."""
-    theta = np.asarray(angular_rate_b, float) * dt
-    dv_b = left_jacobian_so3_single(theta) @ (np.asarray(specific_force_b, float) * dt)
-
-    # Frame rates and gravity at the interval midpoint (position and velocity extrapolated half a step).
-    w_ie, w_en = frame_rates(s.lat_rad, s.h_m, s.vel_l)
-    w_in = w_ie + w_en
-    dv_sf = s.R_lb @ dv_b
-    dv_sf -= 0.5 * cross3(w_in * dt, dv_sf)          # the frame turns while the force acts
-    R_M, R_N = _radii(s.lat_rad)
-    lat_mid = s.lat_rad + 0.5 * s.vel_l[0] * dt / (R_M + s.h_m)
-    g_mid = float(normal_gravity_mps2(lat_mid, s.h_m - 0.5 * s.vel_l[2] * dt))
-    v_mid = s.vel_l + 0.5 * (dv_sf + np.array([0.0, 0.0, g_mid * dt]))   # gravity too, or Coriolis drifts
-    w_ie_m, w_en_m = frame_rates(lat_mid, s.h_m, v_mid)
-    dv_cor = (np.array([0.0, 0.0, g_mid]) - cross3(2.0 * w_ie_m + w_en_m, v_mid)) * dt
-    vel_new = s.vel_l + dv_sf + dv_cor
-
-    # Position by the trapezoid of the velocity.
-    v_avg = 0.5 * (s.vel_l + vel_new)
-    h_new = s.h_m - v_avg[2] * dt
-    h_avg = 0.5 * (s.h_m + h_new)
-    lat_new = s.lat_rad + v_avg[0] / (R_M + h_avg) * dt
-    lat_avg = 0.5 * (s.lat_rad + lat_new)
-    R_M2, R_N2 = _radii(lat_avg)
-    lat_new = s.lat_rad + v_avg[0] / (R_M2 + h_avg) * dt
-    lon_new = s.lon_rad + v_avg[1] / ((R_N2 + h_avg) * math.cos(lat_avg)) * dt
-
-    # Attitude: body turns by θ relative to inertial space, the local-level frame by ω_in dt.
-    R_new = exp_so3_single(-(w_ie_m + w_en_m) * dt) @ s.R_lb @ exp_so3_single(theta)
-    return LocalLevelState(lat_new, lon_new, h_new, vel_new, R_new)
+    f = specific_force_b
+    w = angular_rate_b
+    x, _ = step_tuple(state_tuple(s), float(f[0]), float(f[1]), float(f[2]), float(w[0]), float(w[1]),
+                      float(w[2]), float(dt))
+    return state_from_tuple(x)
 
 
 def integrate(frame: LocalFrame, imu: ImuSamples, start_index: int, pos_n: np.ndarray, vel_n: np.ndarray,
@@ -114,28 +199,23 @@ def integrate(frame: LocalFrame, imu: ImuSamples, start_index: int, pos_n: np.nd
     stop = len(imu) if stop_index is None else stop_index
     ba = np.zeros(3) if accel_bias_b is None else np.asarray(accel_bias_b, float)
     bg = np.zeros(3) if gyro_bias_b is None else np.asarray(gyro_bias_b, float)
-    s = from_n(frame, pos_n, vel_n, R_nb)
-    n = stop - start_index
-    lat = np.empty(n)
-    lon = np.empty(n)
-    h = np.empty(n)
-    vel_l = np.empty((n, 3))
-    R_lb = np.empty((n, 3, 3))
-    f = imu.specific_force_b
-    w = imu.angular_rate_b
-    t = imu.t_s
-    for k in range(n):
-        if k > 0:
-            j = start_index + k
-            s = step(s, f[j] - ba, w[j] - bg, t[j] - t[j - 1])
-        lat[k], lon[k], h[k] = s.lat_rad, s.lon_rad, s.h_m
-        vel_l[k] = s.vel_l
-        R_lb[k] = s.R_lb
+    x = state_tuple(from_n(frame, pos_n, vel_n, R_nb))
+    f = (imu.specific_force_b[start_index + 1:stop] - ba).tolist()
+    w = (imu.angular_rate_b[start_index + 1:stop] - bg).tolist()
+    dt = imu.dt_s[start_index + 1:stop].tolist()
+    out = [x]
+    for fj, wj, dtj in zip(f, w, dt):
+        x, _ = step_tuple(x, fj[0], fj[1], fj[2], wj[0], wj[1], wj[2], dtj)
+        out.append(x)
+    return states_to_n(frame, np.array(out))
+
+
+def states_to_n(frame: LocalFrame, states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n-frame (pos_n, vel_n, R_nb) of stacked state tuples (K, 15)."""
+    lat, lon, h = states[:, 0], states[:, 1], states[:, 2]
     pos = frame.to_n(np.degrees(lat), np.degrees(lon), h)
     R_nl = frame.R_en0.T @ R_en(lat, lon)
-    return pos, np.einsum("kij,kj->ki", R_nl, vel_l), R_nl @ R_lb
-
-
+    return pos, np.einsum("kij,kj->ki", R_nl, states[:, 3:6]), R_nl @ states[:, 6:15].reshape(-1, 3, 3)
 
 
 def _quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -185,4 +265,5 @@ def body_attitudes(imu: ImuSamples, start_index: int, stop_index: int, R0_nb: np
     return earth @ np.asarray(R0_nb, float) @ rel
 
 
-__all__ = ["LocalLevelState", "from_n", "to_n", "frame_rates", "step", "integrate", "body_attitudes", "skew"]
+__all__ = ["LocalLevelState", "from_n", "to_n", "frame_rates", "gravity_scalar", "step", "step_tuple", "state_tuple",
+           "state_from_tuple", "integrate", "states_to_n", "body_attitudes", "skew"]
