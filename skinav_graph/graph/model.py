@@ -66,6 +66,7 @@ class InitialState:
     gyro_bias_b: np.ndarray
     cov_nav0: np.ndarray
     sigma_bias0: np.ndarray
+    cov0: np.ndarray | None = None     # (15, 15) of (pos, vel, φ, accel bias, gyro bias), with correlations
     method: str = ""
 
     @classmethod
@@ -74,6 +75,7 @@ class InitialState:
                    vel_n=np.asarray(al.vel_n, float), R_nb=np.asarray(al.R_nb, float),
                    accel_bias_b=np.asarray(al.accel_bias_b, float), gyro_bias_b=np.asarray(al.gyro_bias_b, float),
                    cov_nav0=np.asarray(al.cov_nav0, float), sigma_bias0=np.asarray(al.sigma_bias0, float),
+                   cov0=None if getattr(al, "cov0", None) is None else np.asarray(al.cov0, float),
                    method=str(getattr(al, "method", "")))
 
 
@@ -222,16 +224,24 @@ class GraphModel:
         self._mag_interval = self.interval_of_piece[self._mag_piece]
         self.n_mag_cells = int((tk[-1] - tk[0]) // s.mag_bias_interval_s) + 1
 
-    def mag_average(self, motion: PieceMotion) -> MagBlocks | None:
-        """Average the magnetometer samples per keyframe interval, rotated into the keyframe body frame."""
+    def mag_average(self, motion: PieceMotion, R_nb_kf: np.ndarray) -> MagBlocks | None:
+        """Average the magnetometer samples per keyframe interval, rotated into the keyframe body frame.
+
+        The body turns relative to n by C(τ) = Exp(−R_kᵀ ω_ie τ) ΔR(τ), ΔR the gyro (inertial) rotation, so
+        the keyframe attitude estimates ``R_nb_kf`` (K, 3, 3) enter only through the Earth-rate term.
+        """
         if not hasattr(self, "_mag_t") or self._mag_t.size == 0:
             return None
         p = self._mag_piece
+        iv = self._mag_interval
+        tau0 = motion.tau_s[p] - self.kf.piece_dt[p]             # piece begin, from the interval start
         begin = self.kf.piece_end_t_s[p] - self.kf.piece_dt[p]
-        # body at sample time relative to the keyframe: dR_start(piece) Exp(ω (t - piece begin))
-        Rs = motion.dR_start[p] @ exp_so3(motion.w_b[p] * (self._mag_t - begin)[:, None])
+        dt_in = self._mag_t - begin
+        Rs = motion.dR_start[p] @ exp_so3(motion.w_b[p] * dt_in[:, None])
+        w_ie_b = np.einsum("qji,j->qi", R_nb_kf[iv], self.omega_ie_n)
+        Rs = exp_so3(-w_ie_b * (tau0 + dt_in)[:, None]) @ Rs
         rotated = np.einsum("qij,qj->qi", Rs, self._mag_b)
-        kfi, inv, count = np.unique(self._mag_interval, return_inverse=True, return_counts=True)
+        kfi, inv, count = np.unique(iv, return_inverse=True, return_counts=True)
         mean = np.zeros((kfi.size, 3))
         Msum = np.zeros((kfi.size, 3, 3))
         np.add.at(mean, inv, rotated)
@@ -297,20 +307,44 @@ class GraphModel:
 
     # ---- priors ----------------------------------------------------------------------------------------
     def prior_factors(self) -> list:
-        """Priors of the alignment at its keyframe (and of the first magnetometer disturbance)."""
+        """The alignment as a prior at its keyframe.
+
+        With the alignment's full 15x15 covariance (tilt correlated with the horizontal accelerometer bias in a
+        static alignment) it is one linear factor on (X, V, B) around the alignment state: its error is the
+        whitened local coordinates, exactly what a PriorFactor with that covariance computes. Otherwise three
+        separate priors from cov_nav0 and sigma_bias0.
+        """
         ini, k = self.initial, self.k_align
         R = ini.R_nb
+        pose0 = gtsam.Pose3(gtsam.Rot3(R), ini.pos_n)
+        bias0 = gtsam.imuBias.ConstantBias(ini.accel_bias_b, ini.gyro_bias_b)
+        # nav errors (δp_n, δv_n, φ_n, δb) = T (θ_b, δp_b, δv_n, δb): see output.gtsam_to_nav
+        T = np.zeros((15, 15))
+        T[0:3, 3:6] = R
+        T[3:6, 6:9] = np.eye(3)
+        T[6:9, 0:3] = R
+        T[9:15, 9:15] = np.eye(6)
+        if ini.cov0 is not None:
+            C = ini.cov0.copy()
+            C[9:15, 9:15] += np.diag(self._bias_floor**2)
+            Ti = T.T                    # T is orthogonal
+            cov_g = Ti @ C @ Ti.T
+            cov_g = 0.5 * (cov_g + cov_g.T)
+            lam, U = np.linalg.eigh(cov_g)
+            lam = np.maximum(lam, 1e-18 + 1e-12 * lam.max())
+            W = (U / np.sqrt(lam)).T      # W cov_g Wᵀ = I
+            lin = gtsam.Values()
+            lin.insert(X(k), pose0)
+            lin.insert(V(k), ini.vel_n)
+            lin.insert(B(k), bias0)
+            return [linear_factor([(X(k), W[:, 0:6]), (V(k), W[:, 6:9]), (B(k), W[:, 9:15])], np.zeros(15),
+                                  np.ones(15), lin)]
         C = ini.cov_nav0
-        # (φ_n, δp_n) -> Pose3 tangent (θ_b, δp_b) = (Rᵀφ_n, Rᵀδp_n)
-        T = np.zeros((6, 9))
-        T[0:3, 6:9] = R.T
-        T[3:6, 0:3] = R.T
-        cov_pose = T @ C @ T.T
-        out = [gtsam.PriorFactorPose3(X(k), gtsam.Pose3(gtsam.Rot3(R), ini.pos_n), gaussian(cov_pose)),
-               gtsam.PriorFactorVector(V(k), ini.vel_n, gaussian(C[3:6, 3:6])),
-               gtsam.PriorFactorConstantBias(B(k), gtsam.imuBias.ConstantBias(ini.accel_bias_b, ini.gyro_bias_b),
-                                             diagonal(np.maximum(ini.sigma_bias0, self._bias_floor)))]
-        return out
+        Tp = T[:9, :9].T                  # (δp, δv, φ) -> (θ_b, δp_b, δv)
+        cov9 = Tp @ C @ Tp.T
+        return [gtsam.PriorFactorPose3(X(k), pose0, gaussian(cov9[0:6, 0:6])),
+                gtsam.PriorFactorVector(V(k), ini.vel_n, gaussian(cov9[6:9, 6:9])),
+                gtsam.PriorFactorConstantBias(B(k), bias0, diagonal(np.maximum(ini.sigma_bias0, self._bias_floor)))]
 
     # ---- GNSS ------------------------------------------------------------------------------------------
     def gnss_pos_factors(self, i: int, prev: int | None) -> tuple[list, list[tuple[int, object]]]:

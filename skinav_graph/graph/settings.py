@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..alignment import AlignmentSettings
 from ..settings import setting
 
 KERNELS = ("none", "huber", "cauchy")
@@ -73,6 +74,8 @@ class GraphSettings:
                                        "relinearizing", range=(0, 20))
     fixed_lag_s: float = setting(60.0, doc="window of the fixed-lag smoother", unit="s", range=(1.0, 1e6))
     covariance: bool = setting(True, doc="compute marginal covariances (cov_nav, sigma_bias)")
+    alignment: AlignmentSettings = setting(default_factory=AlignmentSettings,
+                                           doc="static detection and initial alignment (shared module)")
 
 
 __all__ = ["GraphSettings", "RobustSettings", "KERNELS"]

@@ -37,7 +37,7 @@ def prepare(run: Run, settings: GraphSettings, initial: InitialState | None = No
     """The graph model of ``run``; the initial state comes from the static alignment unless given."""
     if initial is None:
         from ..alignment import align   # shared with the EKF
-        al = align(run)
+        al = align(run, settings=settings.alignment)
         initial = InitialState.from_alignment(al)
         if static_mask is None:
             static_mask = np.asarray(al.static_mask, bool)
@@ -105,7 +105,7 @@ def _mag_blocks(model: GraphModel, st: KeyframeStates) -> MagBlocks | None:
         return None
     mo = piece_motion(model.kf, model.imu.specific_force_b, model.imu.angular_rate_b,
                       st.accel_bias_b[:-1], st.gyro_bias_b[:-1])
-    return model.mag_average(mo)
+    return model.mag_average(mo, st.R_nb)
 
 
 def _zero_mag_bias(model: GraphModel) -> np.ndarray | None:

@@ -1,0 +1,198 @@
+"""Measurement models of the graph against their definitions and numerical derivatives."""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from skinav_graph.graph import GraphSettings
+from skinav_graph.graph.model import GraphModel, InitialState
+from skinav_graph.graph.noise import B, D, L, V, X, Z
+from skinav_graph.graph.solvers import _mag_blocks, _empty_states
+from skinav_graph.rotations import exp_so3
+from skinav_graph.sensors import gauss_markov_discrete
+
+from graph_cases import dynamic_run
+
+
+@pytest.fixture(scope="module")
+def case():
+    run, truth_gnss = dynamic_run(duration_s=25.0, static_s=5.0)
+    ref = run.reference
+    ini = InitialState(index=0, t_s=0.0, pos_n=ref.pos_n[0], vel_n=ref.vel_n[0], R_nb=ref.R_nb[0],
+                       accel_bias_b=np.zeros(3), gyro_bias_b=np.zeros(3), cov_nav0=np.eye(9) * 0.01,
+                       sigma_bias0=np.full(6, 0.01))
+    model = GraphModel(run, GraphSettings(), ini, None)
+    return run, truth_gnss, model
+
+
+def _whitened_error(factor, values) -> np.ndarray:
+    return np.asarray(factor.whitenedError(values)) if hasattr(factor, "whitenedError") else None
+
+
+def _linear_error(factor: gtsam.LinearContainerFactor, values: gtsam.Values, sigmas) -> np.ndarray:
+    """Unwhitened error vector of a linear container factor at ``values``."""
+    jf = gtsam.JacobianFactor(factor.linearize(values))
+    A, b = jf.jacobian()
+    return -b * np.asarray(sigmas)      # the linearization at ``values`` has zero delta: error = A·0 − b
+
+
+def test_velocity_factor_residual_is_the_nav_frame_difference(case):
+    run, tg, model = case
+    i = int(model.used_fixes[10])
+    k = int(model.kf_of_fix[i])
+    f = model.gnss_vel_factor(i, tg["R_nb"][i], np.zeros(3))
+    meas = np.asarray(f.prior())
+    v = meas + np.array([0.3, -0.2, 0.1])
+    for R in (np.eye(3), exp_so3(np.array([0.3, -1.0, 2.0]))):   # the attitude must not matter
+        vals = gtsam.Values()
+        vals.insert(V(k), v)
+        vals.insert(X(k), gtsam.Pose3(gtsam.Rot3(R), np.zeros(3)))
+        assert np.allclose(f.unwhitenedError(vals), [0.3, -0.2, 0.1], atol=1e-12)
+    # ... unlike a NavState prior, whose velocity residual is rotated by the estimate's attitude
+    R = exp_so3(np.array([0.0, 0.0, 1.0]))
+    nav_prior = gtsam.PriorFactorNavState(1, gtsam.NavState(gtsam.Rot3(), np.zeros(3), meas),
+                                          gtsam.noiseModel.Unit.Create(9))
+    vals = gtsam.Values()
+    vals.insert(1, gtsam.NavState(gtsam.Rot3(R), np.zeros(3), v))
+    assert not np.allclose(nav_prior.unwhitenedError(vals)[6:9], [0.3, -0.2, 0.1], atol=1e-3)
+
+
+def test_velocity_factor_removes_the_lever_arm_rate(case):
+    """With the true attitude, the corrected antenna velocity is the IMU's true velocity."""
+    run, tg, model = case
+    errs, errs_no_arm = [], []
+    for n, i in enumerate(model.used_fixes):
+        f = model.gnss_vel_factor(int(i), tg["R_nb"][i], np.zeros(3))
+        errs.append(np.asarray(f.prior()) - tg["vel_n"][i])
+        errs_no_arm.append(run.gnss.vel_n[i] - tg["vel_n"][i])
+    assert np.abs(errs).max() < 1e-9
+    assert np.abs(errs_no_arm).max() > 0.05      # the lever arm term is real at these rates
+
+
+def test_gnss_position_factors(case):
+    """White model: GPSFactorArm = p + R arm − gps. Correlated model: Z = p + R L + white noise, and the
+    chain factor is e_i − φ e_prev with e = gps − Z."""
+    run, tg, model = case
+    i0, i1 = int(model.used_fixes[3]), int(model.used_fixes[4])
+    k1 = int(model.kf_of_fix[i1])
+    pose = gtsam.Pose3(gtsam.Rot3(tg["R_nb"][i1]), tg["pos_n"][i1])
+    fs, new = model.gnss_pos_factors(i1, i0)
+    prior_l, ref_frame, chain = fs
+    assert [key for key, _ in new] == [L(i1), Z(i1)]
+    w = np.array([0.04, -0.03, 0.08])
+    e0, e1 = np.array([0.2, -0.1, 0.3]), np.array([0.15, -0.05, 0.35])
+    vals = gtsam.Values()
+    vals.insert(X(k1), pose)
+    vals.insert(L(i1), model.arm_b)
+    vals.insert(Z(i1), tg["antenna_n"][i1] + w)
+    vals.insert(Z(i0), model.gnss_pos_n[i0] - e0)
+    assert np.allclose(ref_frame.unwhitenedError(vals), -w, atol=1e-9)
+    vals.update(Z(i1), model.gnss_pos_n[i1] - e1)
+    dt = run.gnss.t_s[i1] - run.gnss.t_s[i0]
+    phi, sw = gauss_markov_discrete(model.gm_sigma, np.full(3, model.gm_tau), dt)
+    assert np.allclose(_linear_error(chain, vals, sw), e1 - phi * e0, atol=1e-9)
+    white = GraphModel(run, GraphSettings(gnss_pos_error="white"), model.initial, None)
+    (gps,), extra = white.gnss_pos_factors(i1, None)
+    vals2 = gtsam.Values()
+    vals2.insert(X(k1), pose)
+    assert extra == [] and np.allclose(gps.unwhitenedError(vals2), tg["antenna_n"][i1] - run.gnss_pos_n[i1],
+                                       atol=1e-9)
+
+
+def test_magnetometer_factor_against_numerical_derivatives(case):
+    """The linear factor equals the model m̄ − (Rᵀh + M d) to first order, with the right Jacobians."""
+    run, tg, model = case
+    st = _empty_states(len(model.kf))
+    st.R_nb[:] = run.reference.R_nb[model.kf.sample_index]
+    on_fix = model.kf.gnss_index >= 0
+    st.R_nb[on_fix] = tg["R_nb"][model.kf.gnss_index[on_fix]]     # true attitude at the keyframe times
+    blocks = _mag_blocks(model, st)
+    worst = max(np.abs(blocks.mean_b_uT[q] - st.R_nb[blocks.keyframe[q]].T @ model.h_n).max()
+                for q in range(len(blocks.keyframe)))
+    assert worst < 1e-6
+    q = len(blocks.keyframe) // 2
+    k = int(blocks.keyframe[q])
+    j = int(blocks.cell[q])
+    R0 = st.R_nb[k]
+    # noise-free samples rotated into the keyframe frame reproduce Rᵀh exactly (no disturbance simulated)
+    assert np.allclose(blocks.mean_b_uT[q], R0.T @ model.h_n, atol=1e-6)
+    d0 = np.array([0.4, -0.2, 0.3])
+    f = model.mag_factor(q, blocks, R0, d0)
+    sig = model.mag_sigma(q, blocks)
+
+    def model_error(dtheta, dd):
+        R = R0 @ exp_so3(dtheta)
+        return R.T @ model.h_n + blocks.M[q] @ (d0 + dd) - blocks.mean_b_uT[q]
+
+    h = 1e-6
+    J = np.zeros((3, 6))
+    for a in range(3):
+        e = np.zeros(3)
+        e[a] = h
+        J[:, a] = (model_error(e, np.zeros(3)) - model_error(-e, np.zeros(3))) / (2 * h)
+        J[:, 3 + a] = (model_error(np.zeros(3), e) - model_error(np.zeros(3), -e)) / (2 * h)
+    vals = gtsam.Values()
+    vals.insert(X(k), gtsam.Pose3(gtsam.Rot3(R0), np.array([5.0, 1.0, 2.0])))
+    vals.insert(D(j), d0)
+    lin = gtsam.JacobianFactor(f.linearize(vals))
+    A, b = lin.jacobian()
+    keys = list(lin.keys())
+    A_x = A[:, 0:6] if keys[0] == X(k) else A[:, 3:9]
+    A_d = A[:, 6:9] if keys[0] == X(k) else A[:, 0:3]
+    assert np.allclose(A_x[:, 0:3] * sig[:, None], J[:, 0:3], rtol=1e-6, atol=1e-6)
+    assert np.allclose(A_x[:, 3:6], 0.0)
+    assert np.allclose(A_d * sig[:, None], J[:, 3:6], rtol=1e-6, atol=1e-9)
+    assert np.allclose(-b * sig, model_error(np.zeros(3), np.zeros(3)), atol=1e-9)
+    # at an attitude 1° away the linear model's error stays within ½|δθ|²|h|
+    dth = np.radians(1.0) * np.array([0.6, -0.48, 0.64])
+    vals.update(X(k), gtsam.Pose3(gtsam.Rot3(R0 @ exp_so3(dth)), np.zeros(3)))
+    jf = gtsam.JacobianFactor(f.linearize(vals))
+    lin_err = -jf.jacobian()[1] * sig
+    bound = 0.5 * np.dot(dth, dth) * np.linalg.norm(model.h_n)
+    assert np.abs(lin_err - model_error(dth, np.zeros(3))).max() < bound
+
+
+def test_bias_gauss_markov_factor_is_exact(case):
+    run, tg, model = case
+    m = GraphModel(run, GraphSettings(bias_model="gauss_markov"), model.initial, None)
+    f = m.imu_factors(3, m.preintegrate(3, gtsam.imuBias.ConstantBias()))[1]
+    dt = m.kf.t_s[4] - m.kf.t_s[3]
+    phi = np.concatenate([gauss_markov_discrete(m.accel_bias_sigma, m.accel_bias_tau, dt)[0],
+                          gauss_markov_discrete(m.gyro_bias_sigma, m.gyro_bias_tau, dt)[0]])
+    sw = np.concatenate([gauss_markov_discrete(m.accel_bias_sigma, m.accel_bias_tau, dt)[1],
+                         gauss_markov_discrete(m.gyro_bias_sigma, m.gyro_bias_tau, dt)[1]])
+    bi, bj = np.array([0.03, -0.02, 0.01, 0.004, -0.002, 0.001]), np.array([0.02, 0.01, -0.03, 0.001, 0.002, -0.003])
+    vals = gtsam.Values()
+    vals.insert(B(3), gtsam.imuBias.ConstantBias(bi[:3], bi[3:]))
+    vals.insert(B(4), gtsam.imuBias.ConstantBias(bj[:3], bj[3:]))
+    assert np.allclose(_linear_error(f, vals, sw), bj - phi * bi - (1 - phi) * m.bias_mean, atol=1e-12)
+
+
+def test_joint_alignment_prior_equals_the_covariance_prior(case):
+    """The linear (X, V, B) prior built from a 15x15 covariance gives the same cost as separate priors when
+    the covariance is block diagonal, for a pose far from the mean (it uses the same local coordinates)."""
+    run, tg, model = case
+    ini = model.initial
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(6, 6))
+    cov_pose_nav = A @ A.T * 1e-3 + np.eye(6) * 1e-3      # (δp, φ) part
+    C = np.zeros((15, 15))
+    C[0:3, 0:3] = cov_pose_nav[0:3, 0:3]
+    C[6:9, 6:9] = cov_pose_nav[3:6, 3:6]
+    C[0:3, 6:9] = cov_pose_nav[0:3, 3:6]
+    C[6:9, 0:3] = cov_pose_nav[3:6, 0:3]
+    C[3:6, 3:6] = np.eye(3) * 0.02
+    C[9:15, 9:15] = np.eye(6) * 1e-4
+    joint = GraphModel(run, GraphSettings(), InitialState(**{**ini.__dict__, "cov0": C, "cov_nav0": C[:9, :9],
+                                                             "sigma_bias0": np.full(6, 0.01)}), None)
+    sep = GraphModel(run, GraphSettings(), InitialState(**{**ini.__dict__, "cov0": None, "cov_nav0": C[:9, :9],
+                                                           "sigma_bias0": np.full(6, 0.01)}), None)
+    vals = gtsam.Values()
+    vals.insert(X(0), gtsam.Pose3(gtsam.Rot3(ini.R_nb @ exp_so3(np.array([0.05, -0.1, 0.2]))),
+                                  ini.pos_n + np.array([0.5, -0.3, 0.2])))
+    vals.insert(V(0), ini.vel_n + np.array([0.1, 0.2, -0.1]))
+    vals.insert(B(0), gtsam.imuBias.ConstantBias(np.array([0.01, 0.0, -0.01]), np.array([0.01, 0.0, 0.0])))
+    e_joint = sum(f.error(vals) for f in joint.prior_factors())
+    e_sep = sum(f.error(vals) for f in sep.prior_factors())
+    assert e_joint == pytest.approx(e_sep, rel=1e-6)
