@@ -8,7 +8,7 @@ import pytest
 from skinav_graph.graph import GraphSettings
 from skinav_graph.graph.model import GraphModel, InitialState
 from skinav_graph.graph.noise import B, D, L, V, X, Z
-from skinav_graph.graph.solvers import _mag_blocks, _empty_states
+from skinav_graph.graph.common import empty_states as _empty_states, mag_blocks as _mag_blocks
 from skinav_graph.rotations import exp_so3
 from skinav_graph.sensors import gauss_markov_discrete
 

@@ -12,7 +12,7 @@ from skinav_graph.graph import GraphSettings
 from skinav_graph.graph.keyframes import build_keyframes
 from skinav_graph.graph.model import GraphModel, InitialState
 from skinav_graph.graph.motion import piece_motion
-from skinav_graph.graph.solvers import _predict, _empty_states
+from skinav_graph.graph.common import empty_states as _empty_states, predict as _predict
 from skinav_graph.rotations import R_from_euler, attitude_error_n
 
 from graph_cases import FRAME, dynamic_run

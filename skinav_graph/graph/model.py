@@ -38,7 +38,7 @@ import numpy as np
 from ..data import Run
 from ..earth import reference_field_n_uT
 from ..errors import SolverError
-from ..rotations import exp_so3, skew
+from ..rotations import cross3, exp_so3, skew
 from ..sensors import gauss_markov_discrete, random_walk_density
 from .keyframes import Keyframes, build_keyframes
 from .motion import PieceMotion, interval_of_piece, piece_motion
@@ -146,6 +146,13 @@ class GraphModel:
         self._bias_floor = 1e-6 * np.concatenate([tot_a, tot_g]) + 1e-12
         self.bias_mean = np.concatenate([initial.accel_bias_b, initial.gyro_bias_b])
 
+        self._acc_cov = np.diag(self.accel_nd**2)
+        self._gyr_cov = np.diag(self.gyro_nd**2)
+        self._int_cov = np.eye(3) * max(settings.integration_sigma, 1e-9) ** 2
+        self._piece_f = self.imu.specific_force_b[self.kf.piece_sample]
+        self._piece_w = self.imu.angular_rate_b[self.kf.piece_sample]
+        self._piece_dt = self.kf.piece_dt.tolist()
+
         # Gravity per interval at the approximate position (GNSS track; the alignment position without it).
         self.approx_pos_n = self._approx_positions()
         mid = 0.5 * (self.approx_pos_n[:-1] + self.approx_pos_n[1:])
@@ -199,7 +206,9 @@ class GraphModel:
 
     def _init_mag(self) -> None:
         run, s = self.run, self.s
-        self.mag_blocks: MagBlocks | None = None
+        self.mag_blocks_possible = False
+        self.mag_estimate_bias = False
+        self.n_mag_cells = 0
         self.mag_reason = ""
         mag = run.mag_b
         if not s.use_magnetometer or mag is None or run.mag_model is None:
@@ -223,24 +232,31 @@ class GraphModel:
         self._mag_piece = np.searchsorted(self.kf.piece_end_t_s, self._mag_t, side="left")
         self._mag_interval = self.interval_of_piece[self._mag_piece]
         self.n_mag_cells = int((tk[-1] - tk[0]) // s.mag_bias_interval_s) + 1
+        self.mag_blocks_possible = self._mag_t.size > 0
 
     def mag_average(self, motion: PieceMotion, R_nb_kf: np.ndarray) -> MagBlocks | None:
-        """Average the magnetometer samples per keyframe interval, rotated into the keyframe body frame.
+        """Average the magnetometer samples per keyframe interval, rotated into the keyframe body frame, for
+        the intervals that ``motion`` covers.
 
         The body turns relative to n by C(τ) = Exp(−R_kᵀ ω_ie τ) ΔR(τ), ΔR the gyro (inertial) rotation, so
         the keyframe attitude estimates ``R_nb_kf`` (K, 3, 3) enter only through the Earth-rate term.
         """
-        if not hasattr(self, "_mag_t") or self._mag_t.size == 0:
+        if not self.mag_blocks_possible:
             return None
-        p = self._mag_piece
-        iv = self._mag_interval
-        tau0 = motion.tau_s[p] - self.kf.piece_dt[p]             # piece begin, from the interval start
-        begin = self.kf.piece_end_t_s[p] - self.kf.piece_dt[p]
-        dt_in = self._mag_t - begin
-        Rs = motion.dR_start[p] @ exp_so3(motion.w_b[p] * dt_in[:, None])
+        a, b = motion.offset, motion.offset + len(motion.tau_s)
+        sel = (self._mag_piece >= a) & (self._mag_piece < b)
+        if not sel.any():
+            return None
+        p = self._mag_piece[sel]
+        iv = self._mag_interval[sel]
+        t = self._mag_t[sel]
+        q = p - a
+        tau0 = motion.tau_s[q] - self.kf.piece_dt[p]             # piece begin, from the interval start
+        dt_in = t - (self.kf.piece_end_t_s[p] - self.kf.piece_dt[p])
+        Rs = motion.dR_start[q] @ exp_so3(motion.w_b[q] * dt_in[:, None])
         w_ie_b = np.einsum("qji,j->qi", R_nb_kf[iv], self.omega_ie_n)
         Rs = exp_so3(-w_ie_b * (tau0 + dt_in)[:, None]) @ Rs
-        rotated = np.einsum("qij,qj->qi", Rs, self._mag_b)
+        rotated = np.einsum("qij,qj->qi", Rs, self._mag_b[sel])
         kfi, inv, count = np.unique(iv, return_inverse=True, return_counts=True)
         mean = np.zeros((kfi.size, 3))
         Msum = np.zeros((kfi.size, 3, 3))
@@ -255,9 +271,9 @@ class GraphModel:
     def preint_params(self, i: int) -> gtsam.PreintegrationParams:
         """Parameters of interval i (keyframe i to i+1)."""
         p = gtsam.PreintegrationParams(self.gravity_n[i])
-        p.setAccelerometerCovariance(np.diag(self.accel_nd**2))
-        p.setGyroscopeCovariance(np.diag(self.gyro_nd**2))
-        p.setIntegrationCovariance(np.eye(3) * max(self.s.integration_sigma, 1e-9) ** 2)
+        p.setAccelerometerCovariance(self._acc_cov)
+        p.setGyroscopeCovariance(self._gyr_cov)
+        p.setIntegrationCovariance(self._int_cov)
         if self.s.earth_rate:
             p.setOmegaCoriolis(self.omega_ie_n)
         return p
@@ -265,12 +281,9 @@ class GraphModel:
     def preintegrate(self, i: int, bias: gtsam.imuBias.ConstantBias) -> gtsam.PreintegratedImuMeasurementsG:
         """Galilean preintegration of interval i (keyframe i to i+1) about ``bias``."""
         pim = gtsam.PreintegratedImuMeasurementsG(self.preint_params(i), bias)
-        kf = self.kf
-        f = self.imu.specific_force_b
-        w = self.imu.angular_rate_b
-        for q in range(int(kf.piece_start[i]), int(kf.piece_start[i + 1])):
-            j = kf.piece_sample[q]
-            pim.integrateMeasurement(f[j], w[j], kf.piece_dt[q])
+        a, b = int(self.kf.piece_start[i]), int(self.kf.piece_start[i + 1])
+        for f, w, dt in zip(self._piece_f[a:b], self._piece_w[a:b], self._piece_dt[a:b]):
+            pim.integrateMeasurement(f, w, dt)
         return pim
 
     def imu_factors(self, i: int, pim) -> list:
@@ -373,7 +386,7 @@ class GraphModel:
         """R (ω_nb × arm): antenna minus IMU velocity at keyframe k (gyro of the sample covering it)."""
         j = int(self.kf.sample_index[k])
         w = self.imu.angular_rate_b[j] - gyro_bias_b - R_nb.T @ self.omega_ie_n
-        return R_nb @ np.cross(w, self.arm_b)
+        return R_nb @ cross3(w, self.arm_b)
 
     def gnss_vel_factor(self, i: int, R_nb: np.ndarray, gyro_bias_b: np.ndarray):
         if not self.fix_has_vel[i]:

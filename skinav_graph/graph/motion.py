@@ -40,7 +40,8 @@ def _coefficients(theta: np.ndarray):
 
 @dataclass(frozen=True, eq=False)
 class PieceMotion:
-    """Increments at the end of every piece, relative to the start of its keyframe interval (body frame)."""
+    """Increments at the end of the pieces ``offset : offset + len`` relative to the start of their keyframe
+    interval (body frame of the interval start)."""
 
     dR: np.ndarray      # (P, 3, 3)
     dv_b: np.ndarray    # (P, 3)
@@ -49,6 +50,7 @@ class PieceMotion:
     f_b: np.ndarray     # (P, 3) bias-corrected specific force of the piece
     w_b: np.ndarray     # (P, 3) bias-corrected angular rate of the piece
     dR_start: np.ndarray  # (P, 3, 3) rotation at the start of the piece
+    offset: int = 0     # index of the first piece
 
 
 def interval_of_piece(kf: Keyframes) -> np.ndarray:
@@ -57,28 +59,33 @@ def interval_of_piece(kf: Keyframes) -> np.ndarray:
 
 
 def piece_motion(kf: Keyframes, specific_force_b: np.ndarray, angular_rate_b: np.ndarray,
-                 accel_bias_b: np.ndarray, gyro_bias_b: np.ndarray) -> PieceMotion:
-    """Increments for all pieces; the biases are (K-1, 3), one per keyframe interval, or (3,)."""
-    P = len(kf.piece_dt)
+                 accel_bias_b: np.ndarray, gyro_bias_b: np.ndarray, i0: int = 0, i1: int | None = None
+                 ) -> PieceMotion:
+    """Increments for the pieces of intervals i0 .. i1-1 (all by default); the biases are (K-1, 3), one per
+    keyframe interval, or (3,)."""
     nint = len(kf) - 1
-    interval = interval_of_piece(kf)
+    i1 = nint if i1 is None else min(i1, nint)
+    a, b = int(kf.piece_start[i0]), int(kf.piece_start[i1])
+    P = b - a
+    interval = np.searchsorted(kf.piece_start, np.arange(a, b), side="right") - 1
     ba = np.broadcast_to(np.asarray(accel_bias_b, float), (nint, 3))[interval]
     bg = np.broadcast_to(np.asarray(gyro_bias_b, float), (nint, 3))[interval]
-    f = specific_force_b[kf.piece_sample] - ba
-    w = angular_rate_b[kf.piece_sample] - bg
-    dt = kf.piece_dt
+    f = specific_force_b[kf.piece_sample[a:b]] - ba
+    w = angular_rate_b[kf.piece_sample[a:b]] - bg
+    dt = kf.piece_dt[a:b]
     dR = np.empty((P, 3, 3))
     dR_start = np.empty((P, 3, 3))
     dv = np.empty((P, 3))
     dp = np.empty((P, 3))
     tau = np.empty(P)
-    first = kf.piece_start[:nint]
-    count = kf.piece_start[1:] - first
-    cur_R = np.broadcast_to(np.eye(3), (nint, 3, 3)).copy()
-    cur_v = np.zeros((nint, 3))
-    cur_p = np.zeros((nint, 3))
-    cur_t = np.zeros(nint)
-    for m in range(int(count.max()) if nint else 0):
+    first = kf.piece_start[i0:i1] - a
+    count = kf.piece_start[i0 + 1:i1 + 1] - kf.piece_start[i0:i1]
+    n = i1 - i0
+    cur_R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    cur_v = np.zeros((n, 3))
+    cur_p = np.zeros((n, 3))
+    cur_t = np.zeros(n)
+    for m in range(int(count.max()) if n else 0):
         act = np.flatnonzero(count > m)
         idx = first[act] + m
         h = dt[idx]
@@ -94,7 +101,7 @@ def piece_motion(kf: Keyframes, specific_force_b: np.ndarray, angular_rate_b: np
         dv[idx] = cur_v[act]
         dp[idx] = cur_p[act]
         tau[idx] = cur_t[act]
-    return PieceMotion(dR=dR, dv_b=dv, dp_b=dp, tau_s=tau, f_b=f, w_b=w, dR_start=dR_start)
+    return PieceMotion(dR=dR, dv_b=dv, dp_b=dp, tau_s=tau, f_b=f, w_b=w, dR_start=dR_start, offset=a)
 
 
 __all__ = ["PieceMotion", "piece_motion", "interval_of_piece"]

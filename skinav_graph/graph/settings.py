@@ -60,7 +60,9 @@ class GraphSettings:
     robust_mag: RobustSettings = setting(default_factory=RobustSettings,
                                          doc="robust kernel of the magnetometer factors")
     max_iterations: int = setting(50, doc="Levenberg-Marquardt iteration limit per pass", range=(1, 1000))
-    relative_error_tol: float = setting(1e-6, doc="Levenberg-Marquardt relative error decrease to stop",
+    linear_solver: str = setting("auto", doc="linear solver of Levenberg-Marquardt: auto (multifrontal "
+                                 "Cholesky, QR if it fails), cholesky or qr", choices=("auto", "cholesky", "qr"))
+    relative_error_tol: float = setting(1e-5, doc="Levenberg-Marquardt relative error decrease to stop",
                                         range=(0.0, 1.0))
     relinearize_passes: int = setting(2, doc="batch passes; after the first, the estimate-dependent models "
                                       "(antenna velocity lever arm, magnetometer linearization) are rebuilt "
@@ -68,11 +70,17 @@ class GraphSettings:
     isam2_update: str = setting("gnss_epoch", doc="when iSAM2 and the fixed-lag smoother update: at every "
                                 "GNSS epoch (and at least every second) or at every keyframe",
                                 choices=("gnss_epoch", "keyframe"))
-    isam2_relinearize_threshold: float = setting(0.01, doc="iSAM2 relinearization threshold (tangent units)",
+    isam2_relinearize_threshold: float = setting(0.05, doc="iSAM2 relinearization threshold (tangent units)",
                                                  range=(0.0, 10.0))
+    isam2_relinearize_skip: int = setting(10, doc="iSAM2 checks for relinearization every this many updates",
+                                          range=(1, 1000))
     isam2_final_updates: int = setting(2, doc="extra iSAM2 updates without new data at the end, to finish "
                                        "relinearizing", range=(0, 20))
-    fixed_lag_s: float = setting(60.0, doc="window of the fixed-lag smoother", unit="s", range=(1.0, 1e6))
+    fixed_lag_s: float = setting(60.0, doc="graph_fixed_lag: data after a chunk solved with it (every kept "
+                                 "keyframe is smoothed with at least this much of the future)", unit="s",
+                                 range=(1.0, 1e6))
+    chunk_s: float = setting(120.0, doc="graph_fixed_lag: keyframes kept from each chunk; memory grows with "
+                             "chunk_s + fixed_lag_s, not with the run", unit="s", range=(5.0, 1e6))
     covariance: bool = setting(True, doc="compute marginal covariances (cov_nav, sigma_bias)")
     alignment: AlignmentSettings = setting(default_factory=AlignmentSettings,
                                            doc="static detection and initial alignment (shared module)")

@@ -1,0 +1,354 @@
+"""Batch Levenberg–Marquardt over the whole run (``graph_batch``) or over overlapping chunks
+(``graph_fixed_lag``).
+
+A chunk solves keyframes [k0, k1) and keeps [k0, s); s < k1 leaves ``fixed_lag_s`` of later data in the
+solve, so every kept keyframe is smoothed with at least that much future. The next chunk starts at s with
+the *marginal* of the factors before s on its boundary variables — pose, velocity and bias at s, the last
+GNSS error state, the current magnetometer disturbance cell — as a linear prior (what a fixed-lag smoother
+does when it marginalizes): nothing is counted twice and memory is bounded by one chunk. One chunk over the
+whole run is the full batch solution.
+
+Per chunk: initial values by dead reckoning with position/velocity reset to GNSS at its epochs (backwards
+from the alignment for the part before it), LM (multifrontal Cholesky, QR when it fails), then, if the
+attitude moved or the robust kernel down-weights magnetometer blocks, another pass with the
+estimate-dependent models (antenna lever-arm velocity, magnetometer linearization and weights) rebuilt at
+the solution. Marginals from ``Marginals``, or from iSAM2 with QR where its Cholesky fails (DESIGN §4).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from ..data import Run
+from ..errors import ConfigError, SolverError
+from ..solution import SolverOutput
+from . import common as C
+from .model import GraphModel, InitialState, KeyframeStates
+from .noise import B, D, V, X, Z
+from .settings import GraphSettings
+
+
+@dataclass
+class _Carry:
+    """What a chunk hands to the next: the prior on the boundary variables and the chain bookkeeping."""
+
+    prior: list
+    values: gtsam.Values          # linearization point of the prior (the boundary variables)
+    chain: C.Chain
+    solved_until: int             # keyframes before this one have values from a solve
+
+
+@dataclass
+class _Split:
+    """Factors of a chunk, split at keyframe s (the part before s is marginalized for the next chunk)."""
+
+    s: int
+    before: list = field(default_factory=list)
+    after: list = field(default_factory=list)
+
+    def add(self, k: int, f) -> None:
+        (self.before if k < self.s else self.after).append(f)
+
+    def extend(self, k: int, fs) -> None:
+        (self.before if k < self.s else self.after).extend(fs)
+
+
+class _Collector:
+    """A NonlinearFactorGraph-like sink that files each factor under the keyframe being built."""
+
+    def __init__(self, split: _Split):
+        self.split = split
+        self.k = 0
+
+    def add(self, f) -> None:
+        self.split.add(self.k, f)
+
+
+def _lm_params(s: GraphSettings, linear_solver: str) -> gtsam.LevenbergMarquardtParams:
+    p = gtsam.LevenbergMarquardtParams()
+    p.setLinearSolverType(linear_solver)
+    p.setMaxIterations(s.max_iterations)
+    p.setRelativeErrorTol(s.relative_error_tol)
+    p.setAbsoluteErrorTol(0.0)
+    return p
+
+
+def _optimize(graph, values, s: GraphSettings):
+    """Levenberg–Marquardt; with ``linear_solver: auto`` multifrontal Cholesky first (about twice as fast) and
+    QR when Cholesky fails or does not converge (DESIGN §4: it can reject every low-damping step)."""
+    order = {"auto": ["MULTIFRONTAL_CHOLESKY", "MULTIFRONTAL_QR"], "cholesky": ["MULTIFRONTAL_CHOLESKY"],
+             "qr": ["MULTIFRONTAL_QR"]}[s.linear_solver]
+    last_err = None
+    for n, solver in enumerate(order):
+        opt = gtsam.LevenbergMarquardtOptimizer(graph, values, _lm_params(s, solver))
+        try:
+            result = opt.optimize()
+        except RuntimeError as err:
+            last_err = err
+            continue
+        if opt.iterations() < s.max_iterations or n == len(order) - 1:
+            return result, int(opt.iterations()), float(opt.error()), solver
+    raise SolverError(f"graph: optimization failed: {last_err}")
+
+
+def _needs_another_pass(before: KeyframeStates, after: KeyframeStates, ks, weights) -> bool:
+    """Rebuild the estimate-dependent models only if the attitude moved enough to matter (the magnetometer
+    linearization error is ½|δθ|²|h|: 0.2° gives 0.3 nT), the gyro bias changed (it rotates the averaged
+    magnetometer samples) or the robust kernel down-weights a block."""
+    dR = np.einsum("kji,kjl->kil", before.R_nb[ks], after.R_nb[ks])
+    ang = np.arccos(np.clip(0.5 * (np.trace(dR, axis1=1, axis2=2) - 1.0), -1.0, 1.0))
+    if ang.max() > np.radians(0.2):
+        return True
+    if np.abs(after.gyro_bias_b[ks] - before.gyro_bias_b[ks]).max() > np.radians(0.05):
+        return True
+    return weights is not None and bool((weights < 0.999).any())
+
+
+def _marginals(graph, values, s: GraphSettings, ks):
+    try:
+        return C.joint_marginals(gtsam.Marginals(graph, values), ks), "cholesky"
+    except RuntimeError:
+        isam = gtsam.ISAM2(C.isam2_params(s))
+        isam.update(graph, values)
+        return C.joint_marginals(isam, ks), "isam2_qr"
+
+
+class _ChunkSolver:
+    """Solves the run chunk by chunk (one chunk = the full batch)."""
+
+    def __init__(self, model: GraphModel, progress):
+        self.model = model
+        self.s = model.s
+        self.progress = progress
+        K = len(model.kf)
+        self.st = C.initial_states(model)
+        self.cov = np.empty((K, 15, 15)) if self.s.covariance else None
+        self.timings = {"preintegration": 0.0, "build": 0.0, "optimize": 0.0, "marginals": 0.0}
+        self.info = {"iterations": [], "linear_solver": [], "marginals": []}
+        self.blocks = None
+
+    def _initial(self, k0: int, k1: int, carry: _Carry | None) -> dict:
+        """Preintegrate the chunk's intervals about the current bias estimates and fill in the initial values
+        of the keyframes not solved before (dead reckoning with GNSS resets)."""
+        m, st = self.model, self.st
+        t0 = time.perf_counter()
+        start = m.k_align if carry is None else carry.solved_until - 1
+        st.accel_bias_b[start + 1:k1] = st.accel_bias_b[start]
+        st.gyro_bias_b[start + 1:k1] = st.gyro_bias_b[start]
+        pims = {i: m.preintegrate(i, st.bias(i)) for i in range(k0, k1 - 1)}
+        self.timings["preintegration"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if carry is None:
+            C.backward_chain(m, st, pims)
+        C.forward_chain(m, st, pims, start, k1)
+        self.timings["build"] += time.perf_counter() - t0
+        return pims
+
+    def _fixed_factors(self, pims, k0: int, k1: int, s: int, carry: _Carry | None, blocks):
+        """Estimate-independent factors split at s, the chunk's values, and the chain at its end."""
+        m, st = self.model, self.st
+        split = _Split(s)
+        values = gtsam.Values()
+        if carry is None:
+            split.extend(k0, m.prior_factors())
+            chain = C.Chain()
+        else:
+            split.extend(k0, carry.prior)
+            chain = C.Chain(carry.chain.last_fix, set(carry.chain.cells))
+            for key in carry.values.keys():
+                if gtsam.Symbol(key).chr() in (ord("z"), ord("d")):
+                    values.insert(key, carry.values.atVector(key))
+        for k in range(k0, k1):
+            values.insert(X(k), st.pose(k))
+            values.insert(V(k), st.vel_n[k])
+            values.insert(B(k), st.bias(k))
+        for i in range(k0, k1 - 1):
+            split.extend(i, m.imu_factors(i, pims[i]))
+        sink = _Collector(split)
+        for k in range(k0, k1):
+            sink.k = k
+            C.keyframe_measurements(m, k, st, chain, sink, values, with_velocity=False)
+        if blocks is not None and m.mag_estimate_bias:
+            for q in range(len(blocks.keyframe)):
+                j = int(blocks.cell[q])
+                if j not in chain.cells:
+                    sink.k = int(blocks.keyframe[q])
+                    C.mag_cell(m, j, chain, sink, values, st.mag_bias_b[j])
+        return split, values, chain
+
+    def _dependent_factors(self, s: int, k0: int, k1: int, blocks, weights) -> _Split:
+        """GNSS velocity (lever-arm term) and magnetometer factors at the current states."""
+        m, st = self.model, self.st
+        dep = _Split(s)
+        for k in range(k0, k1):
+            i = int(m.kf.gnss_index[k])
+            if i >= 0:
+                f = m.gnss_vel_factor(i, st.R_nb[k], st.gyro_bias_b[k])
+                if f is not None:
+                    dep.add(k, f)
+        if blocks is not None:
+            d = st.mag_bias_b
+            for q in range(len(blocks.keyframe)):
+                k = int(blocks.keyframe[q])
+                dq = d[blocks.cell[q]] if d is not None else np.zeros(3)
+                w = 1.0 if weights is None else float(weights[q])
+                dep.add(k, m.mag_factor(q, blocks, st.R_nb[k], dq, w))
+        return dep
+
+    def solve_chunk(self, k0: int, k1: int, s: int, carry: _Carry | None) -> _Carry | None:
+        m, st, cfg = self.model, self.st, self.s
+        pims = self._initial(k0, k1, carry)
+        t0 = time.perf_counter()
+        blocks = C.mag_blocks(m, st, k0, k1)
+        split, values, chain = self._fixed_factors(pims, k0, k1, s, carry, blocks)
+        fixed = gtsam.NonlinearFactorGraph()
+        for f in split.before + split.after:
+            fixed.add(f)
+        weights = None
+        ks = list(range(k0, k1))
+        self.timings["build"] += time.perf_counter() - t0
+        its, solvers = [], []
+        for npass in range(cfg.relinearize_passes):
+            t0 = time.perf_counter()
+            dep = self._dependent_factors(s, k0, k1, blocks, weights)
+            graph = gtsam.NonlinearFactorGraph(fixed)
+            for f in dep.before + dep.after:
+                graph.add(f)
+            self.timings["build"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            result, n_it, err, solver = _optimize(graph, values, cfg)
+            self.timings["optimize"] += time.perf_counter() - t0
+            its.append(n_it)
+            solvers.append(solver)
+            previous = st.copy()
+            C.read_states(result, st, ks)
+            C.read_aux(m, result, st)
+            if npass + 1 == cfg.relinearize_passes:
+                break
+            t0 = time.perf_counter()
+            new_blocks = C.mag_blocks(m, st, k0, k1)
+            new_weights = C.mag_weights(m, st, new_blocks)
+            self.timings["build"] += time.perf_counter() - t0
+            if not _needs_another_pass(previous, st, ks, new_weights):
+                break
+            blocks, weights, values = new_blocks, new_weights, result
+        self.info["iterations"].append(its)
+        self.info["linear_solver"].append(solvers)
+        self.info["final_error"] = err
+        self.blocks = blocks
+        if self.cov is not None:
+            t0 = time.perf_counter()
+            cov, how = _marginals(graph, result, cfg, range(k0, s))
+            self.cov[k0:s] = cov
+            self.info["marginals"].append(how)
+            self.timings["marginals"] += time.perf_counter() - t0
+        if s >= k1:
+            return None
+        t0 = time.perf_counter()
+        out = self._boundary(split, dep, result, s, _chain_before(m, chain, s, blocks), k1)
+        self.timings["marginals"] += time.perf_counter() - t0
+        return out
+
+    def _boundary(self, split: _Split, dep: _Split, result: gtsam.Values, s: int, chain: C.Chain,
+                  k1: int) -> _Carry:
+        """The marginal of the factors before s on the boundary variables, as a linear prior."""
+        m = self.model
+        keys = [X(s), V(s), B(s)]
+        if m.use_gm and chain.last_fix is not None:
+            keys.append(Z(chain.last_fix))
+        if m.mag_estimate_bias and chain.cells:
+            keys.append(D(max(chain.cells)))
+        before = gtsam.NonlinearFactorGraph()
+        for f in split.before + dep.before:
+            before.add(f)
+        lin = before.linearize(result)
+        try:
+            marg = lin.marginal(keys)
+        except RuntimeError:
+            marg = lin.marginal(keys, gtsam.EliminateQR)
+        point = gtsam.Values()
+        for key in keys:
+            c = gtsam.Symbol(key).chr()
+            if c == ord("x"):
+                point.insert(key, result.atPose3(key))
+            elif c == ord("b"):
+                point.insert(key, result.atConstantBias(key))
+            else:
+                point.insert(key, result.atVector(key))
+        conv = gtsam.LinearContainerFactor.ConvertLinearGraph(marg, point)
+        prior = [conv.at(n) for n in range(conv.size())]
+        return _Carry(prior=prior, values=point, chain=chain, solved_until=k1)
+
+
+def _chain_before(model: GraphModel, chain: C.Chain, s: int, blocks) -> C.Chain:
+    """The chain as it stands at keyframe s: the last fix and the disturbance cells before s."""
+    fixes = model.used_fixes[model.kf_of_fix[model.used_fixes] < s]
+    last = int(fixes[-1]) if fixes.size else None
+    cells = set()
+    if blocks is not None and model.mag_estimate_bias:
+        before = blocks.cell[blocks.keyframe < s]
+        if before.size:
+            cells = {c for c in chain.cells if c <= int(before.max())}
+    return C.Chain(last, cells)
+
+
+def _chunks(model: GraphModel, chunk_s: float | None, lag_s: float) -> list[tuple[int, int, int]]:
+    """(k0, k1, s) of every chunk; ``chunk_s`` None gives one chunk over the whole run."""
+    t = model.kf.t_s
+    K = len(t)
+    if chunk_s is None:
+        return [(0, K, K)]
+    out = []
+    k0 = 0
+    while True:
+        s = int(np.searchsorted(t, t[k0] + chunk_s))
+        if k0 == 0:
+            s = max(s, model.k_align + 1)
+        k1 = int(np.searchsorted(t, t[min(s, K - 1)] + lag_s))
+        if s >= K or k1 >= K:
+            out.append((k0, K, K))
+            return out
+        out.append((k0, k1, s))
+        k0 = s
+
+
+def _solve(name: str, run: Run, settings: GraphSettings, progress, initial, static_mask,
+           chunk_s: float | None) -> SolverOutput:
+    t0 = time.perf_counter()
+    model = C.prepare(run, settings, initial, static_mask)
+    prep = time.perf_counter() - t0
+    solver = _ChunkSolver(model, progress)
+    chunks = _chunks(model, chunk_s, settings.fixed_lag_s)
+    carry = None
+    for n, (k0, k1, s) in enumerate(chunks):
+        carry = solver.solve_chunk(k0, k1, s, carry)
+        C.report(progress, "optimize", n + 1, len(chunks))
+    timings = {"prepare": prep, **solver.timings}
+    info = dict(solver.info)
+    info["chunks"] = len(chunks)
+    if chunk_s is not None:
+        info.update(chunk_s=chunk_s, fixed_lag_s=settings.fixed_lag_s)
+    blocks = solver.blocks if len(chunks) == 1 else None
+    return C.finish(name, model, solver.st, solver.cov, blocks, timings, info, progress)
+
+
+def solve_batch(run: Run, settings: GraphSettings = GraphSettings(), progress=None, *,
+                initial: InitialState | None = None, static_mask: np.ndarray | None = None) -> SolverOutput:
+    """Batch Levenberg–Marquardt smoother over the whole run (solution ``graph_batch``)."""
+    return _solve("graph_batch", run, settings, progress, initial, static_mask, None)
+
+
+def solve_fixed_lag(run: Run, settings: GraphSettings = GraphSettings(), progress=None, *,
+                    initial: InitialState | None = None, static_mask: np.ndarray | None = None) -> SolverOutput:
+    """Chunked fixed-lag smoother (solution ``graph_fixed_lag``): chunks of ``chunk_s`` solved together with
+    the following ``fixed_lag_s``, the past marginalized into a prior; memory bounded by one chunk."""
+    if settings.fixed_lag_s < 4.0 * settings.keyframe_interval_s:
+        raise ConfigError(f"must be at least 4 keyframe intervals ({4.0 * settings.keyframe_interval_s} s), "
+                          f"got {settings.fixed_lag_s}", key_path="fixed_lag_s")
+    return _solve("graph_fixed_lag", run, settings, progress, initial, static_mask, settings.chunk_s)
+
+
+__all__ = ["solve_batch", "solve_fixed_lag"]

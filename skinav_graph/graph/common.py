@@ -1,0 +1,237 @@
+"""What the batch and the incremental solvers share: preparation, initial values, the per-keyframe
+measurement factors, reading estimates back, and the final assembly of the :class:`SolverOutput`."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from ..data import Run
+from ..solution import SolverOutput
+from .model import GraphModel, InitialState, KeyframeStates, MagBlocks
+from .motion import piece_motion
+from .noise import B, D, V, X, Z
+from .output import full_rate, innovations
+from .settings import GraphSettings
+
+
+def prepare(run: Run, settings: GraphSettings, initial: InitialState | None = None,
+            static_mask: np.ndarray | None = None) -> GraphModel:
+    """The graph model of ``run``; the initial state comes from the static alignment unless given."""
+    if initial is None:
+        from ..alignment import align   # shared with the EKF
+        al = align(run, settings=settings.alignment)
+        initial = InitialState.from_alignment(al)
+        if static_mask is None:
+            static_mask = np.asarray(al.static_mask, bool)
+    return GraphModel(run, settings, initial, static_mask)
+
+
+def report(progress, stage: str, done: float, total: float) -> None:
+    if progress is not None:
+        progress(stage, float(done), float(total))
+
+
+def every(total: int) -> int:
+    """Report progress about 50 times per stage."""
+    return max(1, total // 50)
+
+
+def empty_states(K: int) -> KeyframeStates:
+    return KeyframeStates(np.tile(np.eye(3), (K, 1, 1)), np.zeros((K, 3)), np.zeros((K, 3)), np.zeros((K, 3)),
+                          np.zeros((K, 3)))
+
+
+def initial_states(model: GraphModel) -> KeyframeStates:
+    """States with the alignment at its keyframe and its biases everywhere (the rest is filled by chains)."""
+    st = empty_states(len(model.kf))
+    ini, ka = model.initial, model.k_align
+    st.R_nb[ka], st.pos_n[ka], st.vel_n[ka] = ini.R_nb, ini.pos_n, ini.vel_n
+    st.accel_bias_b[:] = ini.accel_bias_b
+    st.gyro_bias_b[:] = ini.gyro_bias_b
+    st.mag_bias_b = np.zeros((model.n_mag_cells, 3)) if model.mag_estimate_bias else None
+    return st
+
+
+def gnss_reset(model: GraphModel, st: KeyframeStates, k: int) -> None:
+    """Replace the position (and velocity) of keyframe k by the GNSS fix at it, minus the lever arm."""
+    i = int(model.kf.gnss_index[k])
+    if i < 0:
+        return
+    R = st.R_nb[k]
+    st.pos_n[k] = model.gnss_pos_n[i] - R @ model.arm_b
+    if model.fix_has_vel[i]:
+        st.vel_n[k] = model.gnss.vel_n[i] - model.antenna_rate_term(k, R, st.gyro_bias_b[k])
+
+
+def backward_chain(model: GraphModel, st: KeyframeStates, pims: dict) -> None:
+    """Initial values before the alignment keyframe: the alignment state carried backwards by the IMU."""
+    for k in range(model.k_align - 1, -1, -1):
+        pim = pims[k]
+        dt = pim.deltaTij()
+        g = model.gravity_n[k]
+        Rk = st.R_nb[k + 1] @ pim.deltaRij().matrix().T
+        vk = st.vel_n[k + 1] - g * dt - Rk @ pim.deltaVij()
+        pk = st.pos_n[k + 1] - vk * dt - 0.5 * g * dt * dt - Rk @ pim.deltaPij()
+        st.R_nb[k], st.vel_n[k], st.pos_n[k] = Rk, vk, pk
+        if model.static_kf[k]:
+            st.vel_n[k] = 0.0
+        gnss_reset(model, st, k)
+
+
+def predict(pim, st: KeyframeStates, i: int) -> None:
+    """Keyframe i+1 from keyframe i by the preintegration (gravity and Coriolis of the interval)."""
+    ns = pim.predict(gtsam.NavState(gtsam.Rot3(st.R_nb[i]), st.pos_n[i], st.vel_n[i]), st.bias(i))
+    st.R_nb[i + 1] = ns.attitude().matrix()
+    st.pos_n[i + 1] = ns.position()
+    st.vel_n[i + 1] = ns.velocity()
+    st.accel_bias_b[i + 1] = st.accel_bias_b[i]
+    st.gyro_bias_b[i + 1] = st.gyro_bias_b[i]
+
+
+def forward_chain(model: GraphModel, st: KeyframeStates, pims: dict, k0: int, k1: int) -> None:
+    """Dead reckoning from keyframe k0 to k1-1 with position/velocity reset to GNSS at its epochs."""
+    for i in range(k0, k1 - 1):
+        predict(pims[i], st, i)
+        if model.static_kf[i + 1]:
+            st.vel_n[i + 1] = 0.0
+        gnss_reset(model, st, i + 1)
+
+
+def mag_blocks(model: GraphModel, st: KeyframeStates, k0: int = 0, k1: int | None = None) -> MagBlocks | None:
+    """Magnetometer blocks of the keyframe intervals k0 .. k1-1, rotated with the biases of ``st``."""
+    if not model.mag_blocks_possible:
+        return None
+    mo = piece_motion(model.kf, model.imu.specific_force_b, model.imu.angular_rate_b,
+                      st.accel_bias_b[:-1], st.gyro_bias_b[:-1], k0, k1)
+    return model.mag_average(mo, st.R_nb)
+
+
+def mag_weights(model: GraphModel, st: KeyframeStates, blocks: MagBlocks | None) -> np.ndarray | None:
+    """IRLS weights of the magnetometer blocks from their residuals at ``st`` (robust kernel)."""
+    if blocks is None or not model.mag_estimate_bias or model.s.robust_mag.kernel == "none":
+        return None
+    d = st.mag_bias_b
+    return np.array([model.mag_weight(q, blocks, st.R_nb[blocks.keyframe[q]], d[blocks.cell[q]])
+                     for q in range(len(blocks.keyframe))])
+
+
+def read_states(values: gtsam.Values, into: KeyframeStates, ks) -> None:
+    for k in ks:
+        pose = values.atPose3(X(k))
+        into.R_nb[k] = pose.rotation().matrix()
+        into.pos_n[k] = pose.translation()
+        into.vel_n[k] = values.atVector(V(k))
+        b = values.atConstantBias(B(k))
+        into.accel_bias_b[k] = b.accelerometer()
+        into.gyro_bias_b[k] = b.gyroscope()
+
+
+def read_aux(model: GraphModel, values: gtsam.Values, into: KeyframeStates, fixes=None, cells=None) -> None:
+    """Magnetometer disturbances and GNSS error points present in ``values``."""
+    if into.mag_bias_b is not None:
+        for j in (range(model.n_mag_cells) if cells is None else cells):
+            if values.exists(D(j)):
+                into.mag_bias_b[j] = values.atVector(D(j))
+    if model.use_gm:
+        if into.gnss_z_n is None:
+            into.gnss_z_n = np.full((len(model.gnss), 3), np.nan)
+        for i in (model.used_fixes if fixes is None else fixes):
+            if values.exists(Z(int(i))):
+                into.gnss_z_n[i] = values.atPoint3(Z(int(i)))
+
+
+def isam2_params(s: GraphSettings) -> gtsam.ISAM2Params:
+    p = gtsam.ISAM2Params()
+    p.setFactorization("QR")
+    p.setRelinearizeThreshold(s.isam2_relinearize_threshold)
+    p.relinearizeSkip = s.isam2_relinearize_skip
+    p.enablePartialRelinearizationCheck = True
+    return p
+
+
+def nav_keys(k: int) -> list[int]:
+    return [X(k), V(k), B(k)]
+
+
+def joint_marginals(source, ks) -> np.ndarray:
+    """(len(ks), 15, 15) joint marginal covariances of (X, V, B) from ``Marginals`` or ``ISAM2``."""
+    out = np.empty((len(ks), 15, 15))
+    for n, k in enumerate(ks):
+        out[n] = source.jointMarginalCovariance(nav_keys(int(k))).fullMatrix()
+    return out
+
+
+@dataclass
+class Chain:
+    """Bookkeeping of the chains across keyframes: the last GNSS fix (its error state links to the next)
+    and the magnetometer disturbance cells created so far."""
+
+    last_fix: int | None = None
+    cells: set = field(default_factory=set)
+
+
+def keyframe_measurements(model: GraphModel, k: int, st: KeyframeStates, chain: Chain, graph, values,
+                          alive=lambda key: True, with_velocity: bool = True) -> list[int]:
+    """GNSS and zero-velocity factors at keyframe k, and the new GNSS values. Returns the new keys."""
+    new = []
+    z = model.zupt_factor(k)
+    if z is not None:
+        graph.add(z)
+    i = int(model.kf.gnss_index[k])
+    if i >= 0:
+        prev = chain.last_fix
+        if prev is not None and not alive(Z(prev)):
+            prev = None
+        fs, vals = model.gnss_pos_factors(i, prev)
+        for f in fs:
+            graph.add(f)
+        for key, val in vals:
+            if val is None:        # Z(i): the predicted antenna position
+                val = st.pos_n[k] + st.R_nb[k] @ model.arm_b
+            values.insert(key, np.asarray(val, float))
+            new.append(key)
+        chain.last_fix = i
+        fv = model.gnss_vel_factor(i, st.R_nb[k], st.gyro_bias_b[k]) if with_velocity else None
+        if fv is not None:
+            graph.add(fv)
+    return new
+
+
+def mag_cell(model: GraphModel, j: int, chain: Chain, graph, values, d_value: np.ndarray,
+             alive=lambda key: True) -> list[int]:
+    """Create disturbance cell j (and the cells before it not yet created) with their process factors."""
+    new = []
+    for c in range(max(chain.cells) + 1 if chain.cells else 0, j + 1):
+        linked = c > 0 and (c - 1) in chain.cells and alive(D(c - 1))
+        for f in (model.mag_bias_factors(c) if linked or c == 0 else model.mag_bias_prior(c)):
+            graph.add(f)
+        values.insert(D(c), np.asarray(d_value if c == j else np.zeros(3), float))
+        chain.cells.add(c)
+        new.append(D(c))
+    return new
+
+
+def finish(name: str, model: GraphModel, st: KeyframeStates, cov: np.ndarray | None, blocks, timings, info,
+           progress) -> SolverOutput:
+    """Full-rate output, residuals and statistics."""
+    t0 = time.perf_counter()
+    report(progress, "output", 0, 1)
+    traj = full_rate(model, st, cov)
+    if blocks is None and model.mag_blocks_possible:
+        blocks = mag_blocks(model, st)
+    inn = innovations(model, st, blocks)
+    timings["output"] = time.perf_counter() - t0
+    report(progress, "output", 1, 1)
+    info = dict(info)
+    info.update(keyframes=len(model.kf), keyframe_interval_s=model.s.keyframe_interval_s,
+                gnss_fixes_used=int(model.used_fixes.size), alignment_method=model.initial.method,
+                gnss_pos_error_model="gauss_markov" if model.use_gm else "white",
+                magnetometer=("used" if model.mag_blocks_possible else model.mag_reason or "no samples"),
+                static_keyframes=int(model.static_kf.sum()))
+    for x in inn:
+        info[f"rejected_{x.kind}"] = int((~x.accepted).sum())
+    return SolverOutput(solver=name, solutions={name: traj}, final=name, innovations=inn, timings_s=timings,
+                        info=info)

@@ -1,0 +1,135 @@
+"""iSAM2 smoother (``graph_isam2``): keyframes added in time order, one update per GNSS epoch (and at least
+every second) or per keyframe.
+
+Each interval is preintegrated about the current bias estimate of its first keyframe and the new keyframe is
+initialized by prediction from the current estimate; the estimate-dependent models (antenna lever-arm
+velocity, magnetometer linearization and robust weight) are built at the predicted state when the keyframe
+is added — within a fraction of a degree of the final attitude, where the linearization error is a few nT.
+The part before the alignment keyframe (when the alignment is taken later than the first sample) goes in
+with the first update. iSAM2 runs with QR (Cholesky fails on these graphs, DESIGN §4); at the end a few
+updates with forced relinearization finish the job, and the marginals come from iSAM2 itself.
+"""
+from __future__ import annotations
+
+import time
+
+import gtsam
+import numpy as np
+
+from ..data import Run
+from ..solution import SolverOutput
+from . import common as C
+from .model import InitialState
+from .noise import B, D, V, X
+from .settings import GraphSettings
+
+
+def solve_isam2(run: Run, settings: GraphSettings = GraphSettings(), progress=None, *,
+                initial: InitialState | None = None, static_mask: np.ndarray | None = None) -> SolverOutput:
+    """iSAM2 smoother, one update per GNSS epoch or keyframe (solution ``graph_isam2``)."""
+    timings = {"preintegration": 0.0, "build": 0.0, "optimize": 0.0}
+    t0 = time.perf_counter()
+    model = C.prepare(run, settings, initial, static_mask)
+    timings["prepare"] = time.perf_counter() - t0
+    kf = model.kf
+    K = len(kf)
+    ka = model.k_align
+    isam = gtsam.ISAM2(C.isam2_params(settings))
+    st = C.initial_states(model)
+    chain = C.Chain()
+    # blocks averaged once with the alignment gyro bias: the rotation inside an interval hardly depends on it
+    blocks = C.mag_blocks(model, st)
+    block_of_kf = {} if blocks is None else {int(k): q for q, k in enumerate(blocks.keyframe)}
+    pending = {"graph": gtsam.NonlinearFactorGraph(), "values": gtsam.Values()}
+    n_updates = 0
+
+    def add_keyframe(k: int, imu: list) -> None:
+        g, v = pending["graph"], pending["values"]
+        v.insert(X(k), st.pose(k))
+        v.insert(V(k), st.vel_n[k])
+        v.insert(B(k), st.bias(k))
+        for f in imu:
+            g.add(f)
+        if k > 0:
+            add_mag(k - 1)
+        C.keyframe_measurements(model, k, st, chain, g, v)
+
+    def add_mag(k: int) -> None:
+        """The block of interval k (samples up to keyframe k+1) constrains X(k)."""
+        q = block_of_kf.get(k)
+        if q is None:
+            return
+        j = int(blocks.cell[q])
+        d = st.mag_bias_b[j] if st.mag_bias_b is not None else np.zeros(3)
+        w = 1.0
+        if model.mag_estimate_bias:
+            C.mag_cell(model, j, chain, pending["graph"], pending["values"], d)
+            w = model.mag_weight(q, blocks, st.R_nb[k], d)
+        pending["graph"].add(model.mag_factor(q, blocks, st.R_nb[k], d, w))
+
+    def update(k: int) -> None:
+        nonlocal n_updates
+        t1 = time.perf_counter()
+        isam.update(pending["graph"], pending["values"])
+        pending["graph"], pending["values"] = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        n_updates += 1
+        # the current estimate of the newest keyframe is the base of the next prediction
+        pose = isam.calculateEstimatePose3(X(k))
+        st.R_nb[k] = pose.rotation().matrix()
+        st.pos_n[k] = pose.translation()
+        st.vel_n[k] = isam.calculateEstimateVector(V(k))
+        b = isam.calculateEstimateConstantBias(B(k))
+        st.accel_bias_b[k], st.gyro_bias_b[k] = b.accelerometer(), b.gyroscope()
+        if st.mag_bias_b is not None and chain.cells:
+            j = max(chain.cells)
+            st.mag_bias_b[j] = isam.calculateEstimateVector(D(j))
+        timings["optimize"] += time.perf_counter() - t1
+
+    # 1) everything up to the alignment keyframe in one update (its prior sits at the end of that part)
+    t1 = time.perf_counter()
+    bias0 = st.bias(ka)
+    pims0 = {i: model.preintegrate(i, bias0) for i in range(ka)}
+    timings["preintegration"] += time.perf_counter() - t1
+    t1 = time.perf_counter()
+    C.backward_chain(model, st, pims0)
+    for f in model.prior_factors():
+        pending["graph"].add(f)
+    for k in range(ka + 1):
+        add_keyframe(k, model.imu_factors(k - 1, pims0[k - 1]) if k > 0 else [])
+    timings["build"] += time.perf_counter() - t1
+    update(ka)
+    last_update_t = kf.t_s[ka]
+    step = C.every(K)
+    # 2) forward, one keyframe at a time
+    for k in range(ka + 1, K):
+        i = k - 1
+        t1 = time.perf_counter()
+        pim = model.preintegrate(i, st.bias(i))
+        timings["preintegration"] += time.perf_counter() - t1
+        t1 = time.perf_counter()
+        C.predict(pim, st, i)
+        add_keyframe(k, model.imu_factors(i, pim))
+        timings["build"] += time.perf_counter() - t1
+        if (settings.isam2_update == "keyframe" or kf.gnss_index[k] >= 0 or kf.t_s[k] - last_update_t >= 1.0
+                or k == K - 1):
+            update(k)
+            last_update_t = kf.t_s[k]
+        if k % step == 0:
+            C.report(progress, "optimize", k, K - 1)
+    t1 = time.perf_counter()
+    for _ in range(settings.isam2_final_updates):
+        isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), force_relinearize=True)
+    timings["optimize"] += time.perf_counter() - t1
+    C.report(progress, "optimize", K - 1, K - 1)
+
+    t1 = time.perf_counter()
+    est = isam.calculateEstimate()
+    C.read_states(est, st, range(K))
+    C.read_aux(model, est, st)
+    cov = C.joint_marginals(isam, range(K)) if settings.covariance else None
+    timings["marginals"] = time.perf_counter() - t1
+    info = {"updates": n_updates, "isam2_update": settings.isam2_update}
+    return C.finish("graph_isam2", model, st, cov, None, timings, info, progress)
+
+
+__all__ = ["solve_isam2"]
