@@ -95,6 +95,23 @@ class ImuErrorModel:
         g = np.sqrt(np.asarray(self.gyro_noise_density) ** 2 + self.vibration_gyro_rms**2 / bw)
         return a, g
 
+    def vibration_increment_sigma(self, dt_s) -> tuple[np.ndarray, np.ndarray]:
+        """(Δv σ in m/s, Δθ σ in rad) that the band-limited vibration adds to an increment over ``dt_s``.
+
+        For a flat spectrum rms²/bandwidth over the band, Var = ∫ PSD(f) (sin(πfΔt)/(πf))² df: rms·Δt for
+        short intervals, and bounded for intervals longer than 1/f_low — the vibration shakes the velocity and
+        attitude but does not random-walk them, which a white-noise density (effective_noise_density) says it
+        does. Per axis; ``dt_s`` may be an array.
+        """
+        lo, hi = self.vibration_band_hz
+        dt = np.atleast_1d(np.asarray(dt_s, float))
+        if hi <= lo or (self.vibration_accel_rms == 0 and self.vibration_gyro_rms == 0):
+            return np.zeros(dt.shape), np.zeros(dt.shape)
+        f = np.linspace(lo, hi, 512)
+        kernel = (np.sin(np.pi * f[None, :] * dt[:, None]) / (np.pi * f[None, :])) ** 2
+        unit = np.sqrt(np.trapezoid(kernel, f, axis=1) / (hi - lo))
+        return self.vibration_accel_rms * unit, self.vibration_gyro_rms * unit
+
     def total_bias_sigma(self) -> tuple[np.ndarray, np.ndarray]:
         """(accel, gyro) 1-sigma of the whole bias, turn-on and in-run together."""
         a = np.hypot(self.accel_turn_on_bias_sigma, self.accel_bias_sigma)

@@ -94,17 +94,19 @@ def _optimize(graph, values, s: GraphSettings):
     raise SolverError(f"graph: optimization failed: {last_err}")
 
 
-def _needs_another_pass(before: KeyframeStates, after: KeyframeStates, ks, weights) -> bool:
+def _needs_another_pass(before: KeyframeStates, after: KeyframeStates, ks, weights, new_weights) -> bool:
     """Rebuild the estimate-dependent models only if the attitude moved enough to matter (the magnetometer
     linearization error is ½|δθ|²|h|: 0.2° gives 0.3 nT), the gyro bias changed (it rotates the averaged
-    magnetometer samples) or the robust kernel down-weights a block."""
+    magnetometer samples) or the magnetometer weights (gate, robust kernel) changed."""
     dR = np.einsum("kji,kjl->kil", before.R_nb[ks], after.R_nb[ks])
     ang = np.arccos(np.clip(0.5 * (np.trace(dR, axis1=1, axis2=2) - 1.0), -1.0, 1.0))
     if ang.max() > np.radians(0.2):
         return True
     if np.abs(after.gyro_bias_b[ks] - before.gyro_bias_b[ks]).max() > np.radians(0.05):
         return True
-    return weights is not None and bool((weights < 0.999).any())
+    if weights is None or new_weights is None:
+        return False
+    return bool(np.abs(new_weights - weights).max() > 1e-3)
 
 
 def _marginals(graph, values, s: GraphSettings, ks):
@@ -195,7 +197,8 @@ class _ChunkSolver:
                 k = int(blocks.keyframe[q])
                 dq = d[blocks.cell[q]] if d is not None else np.zeros(3)
                 w = 1.0 if weights is None else float(weights[q])
-                dep.add(k, m.mag_factor(q, blocks, st.R_nb[k], dq, w))
+                if w > 0.0:
+                    dep.add(k, m.mag_factor(q, blocks, st.R_nb[k], dq, w))
         return dep
 
     def solve_chunk(self, k0: int, k1: int, s: int, carry: _Carry | None) -> _Carry | None:
@@ -207,7 +210,7 @@ class _ChunkSolver:
         fixed = gtsam.NonlinearFactorGraph()
         for f in split.before + split.after:
             fixed.add(f)
-        weights = None
+        weights = C.mag_weights(m, st, blocks, robust=False)
         ks = list(range(k0, k1))
         self.timings["build"] += time.perf_counter() - t0
         its, solvers = [], []
@@ -232,7 +235,7 @@ class _ChunkSolver:
             new_blocks = C.mag_blocks(m, st, k0, k1)
             new_weights = C.mag_weights(m, st, new_blocks)
             self.timings["build"] += time.perf_counter() - t0
-            if not _needs_another_pass(previous, st, ks, new_weights):
+            if not _needs_another_pass(previous, st, ks, weights, new_weights):
                 break
             blocks, weights, values = new_blocks, new_weights, result
         self.info["iterations"].append(its)

@@ -109,13 +109,23 @@ def mag_blocks(model: GraphModel, st: KeyframeStates, k0: int = 0, k1: int | Non
     return model.mag_average(mo, st.R_nb)
 
 
-def mag_weights(model: GraphModel, st: KeyframeStates, blocks: MagBlocks | None) -> np.ndarray | None:
-    """IRLS weights of the magnetometer blocks from their residuals at ``st`` (robust kernel)."""
-    if blocks is None or not model.mag_estimate_bias or model.s.robust_mag.kernel == "none":
+def mag_weights(model: GraphModel, st: KeyframeStates, blocks: MagBlocks | None,
+                robust: bool = True) -> np.ndarray | None:
+    """Weights of the magnetometer blocks: 0 where the magnitude gate rejects them, else the IRLS weight of
+    the robust kernel at their residual at ``st`` (1 with ``robust`` False, e.g. before any solution)."""
+    if blocks is None:
         return None
-    d = st.mag_bias_b
-    return np.array([model.mag_weight(q, blocks, st.R_nb[blocks.keyframe[q]], d[blocks.cell[q]])
-                     for q in range(len(blocks.keyframe))])
+    w = model.mag_gate(blocks, st.mag_bias_b).astype(float)
+    if robust and model.mag_estimate_bias:
+        d = st.mag_bias_b
+        w *= np.array([model.mag_weight(q, blocks, st.R_nb[blocks.keyframe[q]], d[blocks.cell[q]])
+                       for q in range(len(blocks.keyframe))])
+        # the tails of a rejected anomaly go with it
+        out = w == 0.0
+        adjacent = np.diff(blocks.keyframe) == 1
+        w[1:][out[:-1] & adjacent] = 0.0
+        w[:-1][out[1:] & adjacent] = 0.0
+    return w
 
 
 def read_states(values: gtsam.Values, into: KeyframeStates, ks) -> None:

@@ -40,6 +40,7 @@ def solve_isam2(run: Run, settings: GraphSettings = GraphSettings(), progress=No
     # blocks averaged once with the alignment gyro bias: the rotation inside an interval hardly depends on it
     blocks = C.mag_blocks(model, st)
     block_of_kf = {} if blocks is None else {int(k): q for q, k in enumerate(blocks.keyframe)}
+    gate = None if blocks is None else model.mag_gate(blocks, st.mag_bias_b)
     pending = {"graph": gtsam.NonlinearFactorGraph(), "values": gtsam.Values()}
     n_updates = 0
 
@@ -57,7 +58,7 @@ def solve_isam2(run: Run, settings: GraphSettings = GraphSettings(), progress=No
     def add_mag(k: int) -> None:
         """The block of interval k (samples up to keyframe k+1) constrains X(k)."""
         q = block_of_kf.get(k)
-        if q is None:
+        if q is None or not gate[q]:
             return
         j = int(blocks.cell[q])
         d = st.mag_bias_b[j] if st.mag_bias_b is not None else np.zeros(3)

@@ -146,12 +146,41 @@ class GraphModel:
         self._bias_floor = 1e-6 * np.concatenate([tot_a, tot_g]) + 1e-12
         self.bias_mean = np.concatenate([initial.accel_bias_b, initial.gyro_bias_b])
 
-        self._acc_cov = np.diag(self.accel_nd**2)
-        self._gyr_cov = np.diag(self.gyro_nd**2)
-        self._int_cov = np.eye(3) * max(settings.integration_sigma, 1e-9) ** 2
         self._piece_f = self.imu.specific_force_b[self.kf.piece_sample]
         self._piece_w = self.imu.angular_rate_b[self.kf.piece_sample]
         self._piece_dt = self.kf.piece_dt.tolist()
+        # Per interval: white noise plus the band-limited vibration over the interval, expressed as the
+        # density that gives the same increment variance (sensors.vibration_increment_sigma).
+        dt_int = np.diff(self.kf.t_s)
+        self.vib_sigma_v = np.zeros(3)       # stationary velocity / attitude shake of the vibration
+        self.vib_sigma_theta = np.zeros(3)
+        if settings.vibration_model == "bounded":
+            va, vg = m.vibration_increment_sigma(np.array([10.0]))
+            self.vib_sigma_v = np.full(3, va[0] / np.sqrt(2.0))
+            self.vib_sigma_theta = np.full(3, vg[0] / np.sqrt(2.0))
+            self.accel_white_nd = _vec3(m.accel_noise_density)
+            self.gyro_white_nd = _vec3(m.gyro_noise_density)
+            self._acc_var = np.broadcast_to(self.accel_white_nd**2, (K - 1, 3)).copy()
+            self._gyr_var = np.broadcast_to(self.gyro_white_nd**2, (K - 1, 3)).copy()
+        elif settings.vibration_model == "band_limited":
+            va, vg = m.vibration_increment_sigma(dt_int)
+            self.accel_white_nd = _vec3(m.accel_noise_density)
+            self.gyro_white_nd = _vec3(m.gyro_noise_density)
+            self._acc_var = self.accel_white_nd**2 + (va**2 / dt_int)[:, None]
+            self._gyr_var = self.gyro_white_nd**2 + (vg**2 / dt_int)[:, None]
+        else:
+            self.accel_white_nd, self.gyro_white_nd = self.accel_nd, self.gyro_nd
+            self._acc_var = np.broadcast_to(self.accel_nd**2, (K - 1, 3)).copy()
+            self._gyr_var = np.broadcast_to(self.gyro_nd**2, (K - 1, 3)).copy()
+        if settings.scale_factor_noise:
+            # unmodelled scale-factor errors as white noise of the increment, (σ_s ∫|x − x̄| dt)² per axis; the
+            # mean x̄ (gravity, for the accelerometer) makes a constant error that the bias takes up
+            starts = self.kf.piece_start[:-1]
+            for raw, var, sf in ((self._piece_f, self._acc_var, m.accel_scale_factor_sigma),
+                                 (self._piece_w, self._gyr_var, m.gyro_scale_factor_sigma)):
+                dev = np.abs(raw - np.average(raw, axis=0, weights=self.kf.piece_dt)) * self.kf.piece_dt[:, None]
+                var += (sf * np.add.reduceat(dev, starts, axis=0)) ** 2 / dt_int[:, None]
+        self._int_cov = np.eye(3) * max(settings.integration_sigma, 1e-9) ** 2
 
         # Gravity per interval at the approximate position (GNSS track; the alignment position without it).
         self.approx_pos_n = self._approx_positions()
@@ -271,8 +300,8 @@ class GraphModel:
     def preint_params(self, i: int) -> gtsam.PreintegrationParams:
         """Parameters of interval i (keyframe i to i+1)."""
         p = gtsam.PreintegrationParams(self.gravity_n[i])
-        p.setAccelerometerCovariance(self._acc_cov)
-        p.setGyroscopeCovariance(self._gyr_cov)
+        p.setAccelerometerCovariance(np.diag(self._acc_var[i]))
+        p.setGyroscopeCovariance(np.diag(self._gyr_var[i]))
         p.setIntegrationCovariance(self._int_cov)
         if self.s.earth_rate:
             p.setOmegaCoriolis(self.omega_ie_n)
@@ -403,7 +432,8 @@ class GraphModel:
 
     # ---- magnetometer ----------------------------------------------------------------------------------
     def mag_sigma(self, q: int, blocks: MagBlocks) -> np.ndarray:
-        s = self.mag_noise / np.sqrt(blocks.count[q])
+        """White noise averaged over the block, with the floor for what the model leaves out."""
+        s = np.hypot(self.mag_noise / np.sqrt(blocks.count[q]), self.s.mag_sigma_floor_uT)
         if not self.mag_estimate_bias:
             s = np.hypot(s, self.mag_res_sigma)
         return np.full(3, s)
@@ -431,9 +461,31 @@ class GraphModel:
         """m̄ − (Rᵀh + M d) of block q."""
         return blocks.mean_b_uT[q] - R_nb.T @ self.h_n - blocks.M[q] @ d_b
 
+    def mag_distance(self, q: int, blocks: MagBlocks, R_nb: np.ndarray, d_b: np.ndarray) -> float:
+        """Mahalanobis distance of block q's residual at (R_nb, d_b)."""
+        return float(np.linalg.norm(self.mag_residual(q, blocks, R_nb, d_b) / self.mag_sigma(q, blocks)))
+
     def mag_weight(self, q: int, blocks: MagBlocks, R_nb: np.ndarray, d_b: np.ndarray) -> float:
-        r = self.mag_residual(q, blocks, R_nb, d_b) / self.mag_sigma(q, blocks)
-        return float(robust_weight(np.linalg.norm(r), self.s.robust_mag))
+        """IRLS weight of the robust kernel; 0 beyond ``mag_gate_sigma``."""
+        dist = self.mag_distance(q, blocks, R_nb, d_b)
+        if dist > self.s.mag_gate_sigma:
+            return 0.0
+        return float(robust_weight(dist, self.s.robust_mag))
+
+    def mag_gate(self, blocks: MagBlocks, d_cells: np.ndarray | None) -> np.ndarray:
+        """(Q,) bool: the block's field magnitude |m̄ − M d| is within ``mag_norm_gate_uT`` of |h_n|.
+
+        The magnitude does not depend on the attitude, so local anomalies (lifts, pylons) are found before
+        any estimate exists; the neighbours of a rejected block go too (the anomaly's tails).
+        """
+        d = np.zeros((len(blocks.keyframe), 3)) if d_cells is None else d_cells[blocks.cell]
+        m = blocks.mean_b_uT - np.einsum("qij,qj->qi", blocks.M, d)
+        bad = np.abs(np.linalg.norm(m, axis=1) - np.linalg.norm(self.h_n)) > self.s.mag_norm_gate_uT
+        near = bad.copy()
+        adjacent = np.diff(blocks.keyframe) == 1
+        near[1:] |= bad[:-1] & adjacent
+        near[:-1] |= bad[1:] & adjacent
+        return ~near
 
     def mag_bias_prior(self, j: int) -> list:
         """Stationary prior of disturbance cell j (a chain start)."""

@@ -90,6 +90,9 @@ def full_rate(model: GraphModel, st: KeyframeStates, cov_gtsam: np.ndarray | Non
         var_b[idx] = np.diagonal(P_piece[sel, 9:, 9:], axis1=1, axis2=2)
         sig_b = np.sqrt(np.maximum(var_b, 0.0))
         cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+        # the vibration shakes velocity and attitude by a bounded amount the keyframe states do not follow
+        cov[:, 3:6, 3:6] += np.diag(model.vib_sigma_v**2)
+        cov[:, 6:9, 6:9] += np.diag(model.vib_sigma_theta**2)
     return Trajectory(t_s=imu.t_s, pos_n=pos, vel_n=vel, quat_nb_wxyz=quat_wxyz_from_R(Rs), cov_nav=cov,
                       accel_bias_b=ba, gyro_bias_b=bg, sigma_bias=sig_b)
 
@@ -100,8 +103,14 @@ def _propagate_cov(model: GraphModel, st: KeyframeStates, mo, P_kf: np.ndarray) 
     nint = len(kf) - 1
     first = kf.piece_start[:nint]
     count = kf.piece_start[1:] - first
-    qa = model.accel_nd**2
-    qg = model.gyro_nd**2
+    qa = model.accel_white_nd**2
+    qg = model.gyro_white_nd**2
+    # vibration: bounded variance over the time since the keyframe, added on top (not propagated)
+    va, vg = (np.zeros(len(mo.tau_s)),) * 2
+    if model.s.vibration_model == "band_limited":
+        va, vg = model.run.imu_model.vibration_increment_sigma(mo.tau_s)
+    elif model.s.vibration_model == "white":
+        qa, qg = model.accel_nd**2, model.gyro_nd**2
     qi = max(model.s.integration_sigma, 1e-9) ** 2
     qba = random_walk_density(model.accel_bias_sigma, model.accel_bias_tau) ** 2
     qbg = random_walk_density(model.gyro_bias_sigma, model.gyro_bias_tau) ** 2
@@ -126,6 +135,8 @@ def _propagate_cov(model: GraphModel, st: KeyframeStates, mo, P_kf: np.ndarray) 
         Pm[:, 12:15, 12:15] += np.diag(qbg)[None] * h[:, None, None]
         cur[act] = Pm
         out[idx] = Pm
+        out[idx, 3:6, 3:6] += np.eye(3) * (va[idx] ** 2)[:, None, None]
+        out[idx, 6:9, 6:9] += np.eye(3) * (vg[idx] ** 2)[:, None, None]
     return out
 
 

@@ -38,6 +38,15 @@ class GraphSettings:
     mag_bias: str = setting(
         "estimate", doc="magnetometer disturbance d_m of Eq. 3: estimate (Gauss-Markov states on a coarse "
         "grid) or none (d_m = 0; its sigma is added to the measurement noise)", choices=("estimate", "none"))
+    mag_sigma_floor_uT: float = setting(0.2, doc="added (in quadrature) to the averaged magnetometer noise of "
+                                        "a keyframe: unmodelled small disturbances, soft-iron and gyro "
+                                        "scale-factor errors", unit="µT", range=(0.0, 100.0))
+    mag_norm_gate_uT: float = setting(1.0, doc="a magnetometer block whose field magnitude differs from the "
+                                      "reference by more than this is dropped with its neighbours (local "
+                                      "anomalies)", unit="µT", range=(0.0, 1000.0), open_low=True)
+    mag_gate_sigma: float = setting(5.0, doc="a magnetometer block whose residual (Mahalanobis distance) at the "
+                                    "current estimate exceeds this is dropped with its neighbours", unit="sigma",
+                                    range=(1.0, 1e6))
     mag_bias_interval_s: float = setting(10.0, doc="spacing of the magnetometer disturbance states", unit="s",
                                          range=(0.5, 3600.0))
     zupt: bool = setting(True, doc="zero-velocity and zero-rotation factors between keyframes of detected "
@@ -47,6 +56,14 @@ class GraphSettings:
     zero_rotation_sigma_dps: float = setting(0.05, doc="1-sigma per second of static time of the "
                                              "zero-rotation factor between static keyframes", unit="deg/sqrt(s)",
                                              range=(1e-4, 100.0))
+    vibration_model: str = setting(
+        "bounded", doc="how the IMU profile's band-limited vibration enters: bounded (it shakes velocity and "
+        "attitude by a stationary amount but does not random-walk them: left out of the IMU factors, added to "
+        "the output covariance), band_limited (its exact variance over each keyframe interval, as independent "
+        "per-interval noise) or white (effective_noise_density: white noise of the same variance)",
+        choices=("bounded", "band_limited", "white"))
+    scale_factor_noise: bool = setting(True, doc="treat the profile's (unestimated) scale-factor errors as noise "
+                                       "of each increment: σ_s × the integrated |rate| (and |specific force|)")
     local_gravity: bool = setting(True, doc="normal gravity at each keyframe (direction and magnitude) instead "
                                   "of the origin's")
     earth_rate: bool = setting(True, doc="Earth rotation (Coriolis and attitude) in the preintegration")
@@ -64,7 +81,7 @@ class GraphSettings:
                                  "Cholesky, QR if it fails), cholesky or qr", choices=("auto", "cholesky", "qr"))
     relative_error_tol: float = setting(1e-5, doc="Levenberg-Marquardt relative error decrease to stop",
                                         range=(0.0, 1.0))
-    relinearize_passes: int = setting(2, doc="batch passes; after the first, the estimate-dependent models "
+    relinearize_passes: int = setting(3, doc="batch passes; after the first, the estimate-dependent models "
                                       "(antenna velocity lever arm, magnetometer linearization) are rebuilt "
                                       "at the solution", range=(1, 5))
     isam2_update: str = setting("gnss_epoch", doc="when iSAM2 and the fixed-lag smoother update: at every "
