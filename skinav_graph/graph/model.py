@@ -146,6 +146,7 @@ class GraphModel:
         self._bias_floor = 1e-6 * np.concatenate([tot_a, tot_g]) + 1e-12
         self.bias_mean = np.concatenate([initial.accel_bias_b, initial.gyro_bias_b])
 
+        self._rate_centres = self.imu.t_s - 0.5 * self.imu.dt_s
         self._piece_f = self.imu.specific_force_b[self.kf.piece_sample]
         self._piece_w = self.imu.angular_rate_b[self.kf.piece_sample]
         self._piece_dt = self.kf.piece_dt.tolist()
@@ -173,13 +174,15 @@ class GraphModel:
             self._acc_var = np.broadcast_to(self.accel_nd**2, (K - 1, 3)).copy()
             self._gyr_var = np.broadcast_to(self.gyro_nd**2, (K - 1, 3)).copy()
         if settings.scale_factor_noise:
-            # unmodelled scale-factor errors as white noise of the increment, (σ_s ∫|x − x̄| dt)² per axis; the
-            # mean x̄ (gravity, for the accelerometer) makes a constant error that the bias takes up
+            # unmodelled scale-factor errors s·(x − x̄) (the mean x̄ — gravity, for the accelerometer — makes a
+            # constant error the bias takes up) as white noise with the same variance over a correlation time
+            # T_c: density² = (σ_s |x − x̄|)² T_c, so the inflation does not depend on the keyframe spacing
             starts = self.kf.piece_start[:-1]
+            tc = settings.scale_factor_correlation_s
             for raw, var, sf in ((self._piece_f, self._acc_var, m.accel_scale_factor_sigma),
                                  (self._piece_w, self._gyr_var, m.gyro_scale_factor_sigma)):
-                dev = np.abs(raw - np.average(raw, axis=0, weights=self.kf.piece_dt)) * self.kf.piece_dt[:, None]
-                var += (sf * np.add.reduceat(dev, starts, axis=0)) ** 2 / dt_int[:, None]
+                dev2 = (raw - np.average(raw, axis=0, weights=self.kf.piece_dt)) ** 2 * self.kf.piece_dt[:, None]
+                var += sf**2 * tc * np.add.reduceat(dev2, starts, axis=0) / dt_int[:, None]
         self._int_cov = np.eye(3) * max(settings.integration_sigma, 1e-9) ** 2
 
         # Gravity per interval at the approximate position (GNSS track; the alignment position without it).
@@ -411,10 +414,17 @@ class GraphModel:
             out.append(linear_factor([(Z(i), -np.eye(3)), (Z(prev), np.diag(phi))], rhs, np.maximum(sw, 1e-6), lin))
         return out, [(L(i), self.arm_b.copy()), (Z(i), None)]
 
+    def rate_at(self, t: float) -> np.ndarray:
+        """Instantaneous ω_ib at time t: the samples are interval means, so interpolate between their centres
+        (at ski-racing angular accelerations the covering sample alone is off by ~0.05 rad/s)."""
+        tc, w = self._rate_centres, self.imu.angular_rate_b
+        j = int(np.clip(np.searchsorted(tc, t), 1, len(tc) - 1))
+        a = float(np.clip((t - tc[j - 1]) / (tc[j] - tc[j - 1]), 0.0, 1.0))
+        return (1.0 - a) * w[j - 1] + a * w[j]
+
     def antenna_rate_term(self, k: int, R_nb: np.ndarray, gyro_bias_b: np.ndarray) -> np.ndarray:
-        """R (ω_nb × arm): antenna minus IMU velocity at keyframe k (gyro of the sample covering it)."""
-        j = int(self.kf.sample_index[k])
-        w = self.imu.angular_rate_b[j] - gyro_bias_b - R_nb.T @ self.omega_ie_n
+        """R (ω_nb × arm): antenna minus IMU velocity at keyframe k."""
+        w = self.rate_at(float(self.kf.t_s[k])) - gyro_bias_b - R_nb.T @ self.omega_ie_n
         return R_nb @ cross3(w, self.arm_b)
 
     def gnss_vel_factor(self, i: int, R_nb: np.ndarray, gyro_bias_b: np.ndarray):
@@ -432,8 +442,13 @@ class GraphModel:
 
     # ---- magnetometer ----------------------------------------------------------------------------------
     def mag_sigma(self, q: int, blocks: MagBlocks) -> np.ndarray:
-        """White noise averaged over the block, with the floor for what the model leaves out."""
-        s = np.hypot(self.mag_noise / np.sqrt(blocks.count[q]), self.s.mag_sigma_floor_uT)
+        """White noise averaged over the block, with the floor for what the model leaves out; the floor is
+        correlated over ``mag_floor_correlation_s``, so shorter blocks are not independent of each other and
+        each gets it inflated by sqrt(correlation / block length)."""
+        k = int(blocks.keyframe[q])
+        span = float(self.kf.t_s[min(k + 1, len(self.kf) - 1)] - self.kf.t_s[k])
+        floor = self.s.mag_sigma_floor_uT * np.sqrt(max(1.0, self.s.mag_floor_correlation_s / max(span, 1e-6)))
+        s = np.hypot(self.mag_noise / np.sqrt(blocks.count[q]), floor)
         if not self.mag_estimate_bias:
             s = np.hypot(s, self.mag_res_sigma)
         return np.full(3, s)

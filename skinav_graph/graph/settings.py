@@ -23,8 +23,9 @@ class GraphSettings:
     """Factor-graph smoother: keyframes, measurement models, robust kernels, optimizer and output."""
 
     keyframe_interval_s: float = setting(
-        0.5, doc="spacing of the regular keyframes; every GNSS epoch is a keyframe as well", unit="s",
-        range=(0.01, 10.0))
+        1.0, doc="spacing of the regular keyframes; every GNSS epoch is a keyframe as well. 0.1, 0.2, 0.5 and "
+        "1 s gave the same accuracy on simulated giant slaloms (1 s slightly the best with the magnetometer, "
+        "whose blocks then hold 20 samples), 1 s is the fastest", unit="s", range=(0.01, 10.0))
     bias_model: str = setting(
         "random_walk", doc="IMU bias process between keyframes: random_walk (density from the in-run "
         "Gauss-Markov sigma and time constant, as CombinedImuFactor) or gauss_markov (exact first-order "
@@ -41,6 +42,9 @@ class GraphSettings:
     mag_sigma_floor_uT: float = setting(0.2, doc="added (in quadrature) to the averaged magnetometer noise of "
                                         "a keyframe: unmodelled small disturbances, soft-iron and gyro "
                                         "scale-factor errors", unit="µT", range=(0.0, 100.0))
+    mag_floor_correlation_s: float = setting(0.5, doc="time over which the floor's errors are correlated: "
+                                             "keyframe blocks shorter than this share it", unit="s",
+                                             range=(0.0, 100.0))
     mag_norm_gate_uT: float = setting(1.0, doc="a magnetometer block whose field magnitude differs from the "
                                       "reference by more than this is dropped with its neighbours (local "
                                       "anomalies)", unit="µT", range=(0.0, 1000.0), open_low=True)
@@ -64,6 +68,8 @@ class GraphSettings:
         choices=("bounded", "band_limited", "white"))
     scale_factor_noise: bool = setting(True, doc="treat the profile's (unestimated) scale-factor errors as noise "
                                        "of each increment: σ_s × the integrated |rate| (and |specific force|)")
+    scale_factor_correlation_s: float = setting(1.0, doc="correlation time given to the scale-factor noise "
+                                                "(about half a turn)", unit="s", range=(0.01, 100.0))
     local_gravity: bool = setting(True, doc="normal gravity at each keyframe (direction and magnitude) instead "
                                   "of the origin's")
     earth_rate: bool = setting(True, doc="Earth rotation (Coriolis and attitude) in the preintegration")
