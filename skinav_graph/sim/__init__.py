@@ -1,0 +1,12 @@
+"""Ski-run simulator with exact truth (pure core: no file I/O).
+
+    from skinav_graph.sim import simulate, SimulationSettings, SCENARIOS
+    run = simulate("giant_slalom", seed=1, settings=SimulationSettings())
+
+Modules: :mod:`.course` (scenario geometry and motion design), :mod:`.truth` (quintic-spline truth, exact
+IMU increments), :mod:`.imu`, :mod:`.magnetometer`, :mod:`.gnss` (sensor error synthesis) and
+:mod:`.simulate` (settings, random streams, assembly of the :class:`~skinav_graph.data.Run`).
+"""
+from .simulate import SCENARIOS, OriginSettings, SimulationSettings, simulate
+
+__all__ = ["simulate", "SimulationSettings", "OriginSettings", "SCENARIOS"]

@@ -1,0 +1,57 @@
+"""GNSS synthesis: antenna positions and velocities with time-correlated errors.
+
+Epochs at t_k = k / rate on the run clock. The antenna sits at ``lever_arm_b_m`` in the body frame:
+
+    p_a = p + R_nb a,        v_a = v + R_nb (ω_nb^b × a)       (Earth-fixed velocity)
+
+Position error per n axis = Gauss–Markov (pos_sigma_h/h/v, pos_tau_s; exact discrete recursion) + white
+(pos_white_h/h/v) + with probability ``outlier_probability`` per epoch an outlier N(0, outlier_sigma_m) on all
+three axes. Velocity error: white N(0, vel_sigma_h/h/v). Reported sigmas are the model's
+(:meth:`GnssErrorModel.reported_sigma_pos_n`, ``reported_sigma_vel_n``), whatever the errors drawn.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from ..data import GnssFixes
+from ..earth import LocalFrame
+from ..sensors import GnssErrorModel
+from .imu import gauss_markov
+from .truth import TruthTrajectory
+
+
+def antenna_pos_vel_n(truth: TruthTrajectory, t: np.ndarray, lever_arm_b_m: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    arm = np.asarray(lever_arm_b_m, float)
+    R = truth.R_nb(t)
+    pos = truth.pos_n(t) + R @ arm
+    vel = truth.vel_n(t) + np.einsum("nij,nj->ni", R, np.cross(truth.omega_nb_b(t), arm))
+    return pos, vel
+
+
+def synthesize_gnss(model: GnssErrorModel, truth: TruthTrajectory, frame: LocalFrame, lever_arm_b_m: np.ndarray,
+                    quality: int, errors: bool, rng: Callable[[str], np.random.Generator]
+                    ) -> tuple[GnssFixes, dict]:
+    n = int(np.floor((truth.t_last - truth.t_first) * model.rate_hz + 1e-9)) + 1
+    t = truth.t_first + np.arange(n) / model.rate_hz
+    pos, vel = antenna_pos_vel_n(truth, t, lever_arm_b_m)
+    info: dict = dict(outlier_epochs=np.zeros(0, int))
+    if errors:
+        sh, sv = model.pos_sigma_h_m, model.pos_sigma_v_m
+        correlated = gauss_markov(rng("gnss_pos_correlated"), n, [sh, sh, sv], model.pos_tau_s, 1.0 / model.rate_hz)
+        white = (np.array([model.pos_white_h_m, model.pos_white_h_m, model.pos_white_v_m])
+                 * rng("gnss_pos_white").standard_normal((n, 3)))
+        o_rng = rng("gnss_outliers")
+        is_out = o_rng.random(n) < model.outlier_probability
+        outliers = np.where(is_out[:, None], model.outlier_sigma_m * o_rng.standard_normal((n, 3)), 0.0)
+        vel_err = model.reported_sigma_vel_n() * rng("gnss_vel_white").standard_normal((n, 3))
+        pos_err = correlated + white + outliers
+        pos = pos + pos_err
+        vel = vel + vel_err
+        info = dict(pos_error_n=pos_err, vel_error_n=vel_err, outlier_epochs=np.flatnonzero(is_out))
+    lat, lon, h = frame.to_geodetic(pos)
+    fixes = GnssFixes(t, lat, lon, h, np.tile(model.reported_sigma_pos_n(), (n, 1)),
+                      np.full(n, int(quality)), vel, np.tile(model.reported_sigma_vel_n(), (n, 1)))
+    return fixes, info
