@@ -7,6 +7,6 @@ Modules: :mod:`.course` (scenario geometry and motion design), :mod:`.truth` (qu
 IMU increments), :mod:`.imu`, :mod:`.magnetometer`, :mod:`.gnss` (sensor error synthesis) and
 :mod:`.simulate` (settings, random streams, assembly of the :class:`~skinav_graph.data.Run`).
 """
-from .simulate import SCENARIOS, OriginSettings, SimulationSettings, simulate
+from .simulate import SCENARIOS, OriginSettings, SimulationSettings, build_truth, simulate
 
-__all__ = ["simulate", "SimulationSettings", "OriginSettings", "SCENARIOS"]
+__all__ = ["simulate", "build_truth", "SimulationSettings", "OriginSettings", "SCENARIOS"]

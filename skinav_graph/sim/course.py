@@ -121,7 +121,7 @@ class JumpPlan:
     crest_length_m: float       # tanh width of the crest
     landing_deg: float          # steeper landing slope further down
     landing_at_m: float         # distance after the crest where the landing slope is reached
-    takeoff_blend_s: float = 0.12
+    takeoff_blend_s: float = 0.2
     window_before_s: float = 3.0
     window_after_s: float = 5.0
 
@@ -397,7 +397,7 @@ DOWNHILL = CoursePlan(
                    (47.0, 19.0, 40.0), (58.0, 15.0, 40.0), (69.0, 7.0, 30.0)),
     bumps=((16.0, 0.0, 1.2, 20.0, 50.0), (28.0, 5.0, 1.0, 18.0, 50.0), (52.0, -4.0, 1.4, 22.0, 50.0),
            (62.0, 0.0, 0.8, 16.0, 50.0)),
-    jump=JumpPlan(takeoff_s=38.0, approach_deg=7.0, crest_deg=14.0, crest_length_m=3.0, landing_deg=24.0,
+    jump=JumpPlan(takeoff_s=38.0, approach_deg=7.0, crest_deg=15.0, crest_length_m=5.0, landing_deg=24.0,
                   landing_at_m=14.0),
 )
 DOWNHILL_NOMINAL_SLOPE_DEG = 18.0

@@ -75,10 +75,11 @@ def add_imu_errors(model: ImuErrorModel, f_s: np.ndarray, w_s: np.ndarray, speed
              model.accel_bias_tau_s, model.accel_scale_factor_sigma, model.vibration_accel_rms, model.accel_range),
             ("gyro", w_s, model.gyro_noise_density, model.gyro_turn_on_bias_sigma, model.gyro_bias_sigma,
              model.gyro_bias_tau_s, model.gyro_scale_factor_sigma, model.vibration_gyro_rms, model.gyro_range)):
+        noise_d, ton, gm_s, gm_t = (np.broadcast_to(np.asarray(x, float), (3,)) for x in (noise_d, ton, gm_s, gm_t))
         scale = sf * rng(f"{kind}_scale_factor").standard_normal(3)
-        turn_on = np.asarray(ton) * rng(f"{kind}_turn_on_bias").standard_normal(3)
+        turn_on = ton * rng(f"{kind}_turn_on_bias").standard_normal(3)
         in_run = gauss_markov(rng(f"{kind}_in_run_bias"), n, gm_s, gm_t, dt)
-        white = np.asarray(noise_d) * np.sqrt(rate) * rng(f"{kind}_white_noise").standard_normal((n, 3))
+        white = noise_d * np.sqrt(rate) * rng(f"{kind}_white_noise").standard_normal((n, 3))
         vib = (rms * (np.asarray(speed_mps) / VIBRATION_REFERENCE_SPEED_MPS)[:, None]
                * band_limited_noise(rng(f"{kind}_vibration"), n, rate, model.vibration_band_hz))
         meas = (1.0 + scale) * (true + vib) + turn_on + in_run + white

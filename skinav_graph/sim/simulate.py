@@ -24,7 +24,7 @@ from ..errors import ConfigError
 from ..rotations import R_from_euler, euler_from_R, quat_wxyz_from_R
 from ..sensors import GNSS_PROFILES, IMU_PROFILES, MAG_PROFILES, gnss_model, imu_model, mag_model
 from ..settings import from_mapping, setting, to_mapping
-from .course import PLANS, design_course
+from .course import PLANS, CourseDesign, design_course
 from .gnss import synthesize_gnss
 from .imu import add_imu_errors
 from .magnetometer import synthesize_mag
@@ -176,6 +176,26 @@ def _truth_summary(design, truth: TruthTrajectory, t_imu: np.ndarray, ref: Traje
     return _floats(out)
 
 
+def _truth(scenario: str, settings: SimulationSettings, frame: LocalFrame, imu_rate_hz: float):
+    plan, slope_scale = _plan_for(scenario, settings)
+    duration = settings.static_duration_s + plan.motion_s + settings.end_static_s
+    t_imu, t_grid, m = _grid(imu_rate_hz, duration)
+    design = design_course(plan, t_grid, settings.static_duration_s, settings.fall_line_heading_deg,
+                           slope_scale=slope_scale, speed_scale=settings.speed_scale,
+                           bump_scale=settings.terrain_bump_scale, landing_blend_s=settings.jump_landing_s)
+    return t_imu, TruthTrajectory(frame, t_grid, design.pos_n, design.euler_rad), design, m
+
+
+def build_truth(scenario: str, settings: SimulationSettings | None = None) -> tuple[TruthTrajectory, CourseDesign]:
+    """The smooth truth and course design that :func:`simulate` uses (same scenario and settings), for
+    evaluating the truth at arbitrary times."""
+    settings, _ = _check_inputs(scenario, 0, SimulationSettings() if settings is None else settings)
+    frame = LocalFrame(settings.origin.lat_deg, settings.origin.lon_deg, settings.origin.height_m)
+    rate = settings.imu_rate_hz or imu_model(IMU_PROFILES[settings.imu_profile]).rate_hz
+    _, truth, design, _ = _truth(scenario, settings, frame, rate)
+    return truth, design
+
+
 def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None = None) -> Run:
     """Simulate one ski run. Raises ConfigError for an unknown scenario, a bad seed or bad settings."""
     settings, date = _check_inputs(scenario, seed, SimulationSettings() if settings is None else settings)
@@ -198,13 +218,7 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
             mag_m = dataclasses.replace(mag_m, rate_hz=float(settings.mag_rate_hz))
 
     # Truth.
-    plan, slope_scale = _plan_for(scenario, settings)
-    duration = settings.static_duration_s + plan.motion_s + settings.end_static_s
-    t_imu, t_grid, m = _grid(imu_m.rate_hz, duration)
-    design = design_course(plan, t_grid, settings.static_duration_s, settings.fall_line_heading_deg,
-                           slope_scale=slope_scale, speed_scale=settings.speed_scale,
-                           bump_scale=settings.terrain_bump_scale, landing_blend_s=settings.jump_landing_s)
-    truth = TruthTrajectory(frame, t_grid, design.pos_n, design.euler_rad)
+    t_imu, truth, design, m = _truth(scenario, settings, frame, imu_m.rate_hz)
 
     # IMU: exact body-frame samples, then sensor axes and errors.
     dtheta, dv = imu_increments(truth, t_imu, m)
@@ -264,4 +278,4 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
                motion_start_s=float(settings.static_duration_s), date=date, metadata=metadata)
 
 
-__all__ = ["simulate", "SimulationSettings", "OriginSettings", "SCENARIOS", "STREAMS"]
+__all__ = ["simulate", "build_truth", "SimulationSettings", "OriginSettings", "SCENARIOS", "STREAMS"]

@@ -1,0 +1,65 @@
+"""Acceptance test of the foundation: the simulator and the strapdown agree on what an IMU sample means.
+
+The simulator's error-free IMU, integrated by :func:`skinav_graph.strapdown.integrate` from the true
+initial state over the *whole* run (static phase, push-off, turns or jump, stop: ~4 minutes), must follow the
+truth. Measured (100 Hz): giant slalom 0.13 mm / 2.6e-8 m/s / 3.5e-9°, downhill 0.29 mm / 1.3e-7 m/s /
+1.0e-8° (maximum errors over the run; the position error is the strapdown's trapezoid, dt²/12·Δa).
+The asserted tolerances keep a margin of ~10×. A one-sample timing shift must break it.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from skinav_graph import strapdown
+from skinav_graph.data import ImuSamples
+from skinav_graph.rotations import attitude_error_n
+from skinav_graph.sim import SimulationSettings, simulate
+
+EXACT = SimulationSettings(sensor_errors=False)
+POS_TOL_M = 3e-3
+VEL_TOL_MPS = 2e-6
+ATT_TOL_DEG = 2e-7
+
+
+def _errors(run, imu=None):
+    ref = run.reference
+    imu = run.imu_b if imu is None else imu
+    p, v, R = strapdown.integrate(run.frame, imu, 0, ref.pos_n[0], ref.vel_n[0], ref.R_nb[0])
+    return (np.linalg.norm(p - ref.pos_n, axis=1), np.linalg.norm(v - ref.vel_n, axis=1),
+            np.degrees(np.linalg.norm(attitude_error_n(R, ref.R_nb), axis=1)))
+
+
+@pytest.fixture(scope="module")
+def gs_exact():
+    return simulate("giant_slalom", seed=1, settings=EXACT)
+
+
+@pytest.mark.parametrize("scenario", ["giant_slalom", "downhill"])
+def test_error_free_imu_follows_the_truth_over_the_whole_run(scenario, gs_exact):
+    run = gs_exact if scenario == "giant_slalom" else simulate(scenario, seed=1, settings=EXACT)
+    assert run.imu.t_s[-1] > 200.0                              # static + motion + stop: ~4 min
+    ep, ev, ea = _errors(run)
+    assert ep.max() < POS_TOL_M
+    assert ev.max() < VEL_TOL_MPS
+    assert ea.max() < ATT_TOL_DEG
+    assert ep[-1] < 1e-4                                       # back at rest the trapezoid error vanishes
+
+
+def test_one_sample_timing_shift_breaks_consistency(gs_exact):
+    imu = gs_exact.imu_b
+    late = ImuSamples(imu.t_s, np.vstack([imu.specific_force_b[1:], imu.specific_force_b[-1:]]),
+                      np.vstack([imu.angular_rate_b[1:], imu.angular_rate_b[-1:]]))
+    ep, ev, ea = _errors(gs_exact, late)
+    assert ep.max() > 0.1 and ev.max() > 0.05 and ea.max() > 0.5     # 0.18 m, 0.15 m/s, 1.8° measured
+
+
+def test_consistency_holds_at_200_hz_with_a_mounting_rotation():
+    """Two spline pieces per IMU interval instead of four, and sensor axes rotated from the body."""
+    s = dataclasses.replace(EXACT, static_duration_s=60.0, imu_rate_hz=200.0, imu_mounting_rpy_deg=(10.0, 5.0, -90.0))
+    run = simulate("downhill", seed=1, settings=s)
+    assert not np.allclose(run.R_body_imu, np.eye(3))
+    ep, ev, ea = _errors(run)
+    assert ep.max() < POS_TOL_M and ev.max() < VEL_TOL_MPS and ea.max() < ATT_TOL_DEG
