@@ -245,13 +245,14 @@ def gnss_model(values: dict) -> GnssErrorModel:
 def imu_model_to_units(m: ImuErrorModel) -> dict:
     """Inverse of :func:`imu_model`: datasheet-unit values, as written into run.yaml."""
     out = {}
+    tidy = lambda x: float(f"{x:.12g}")   # 500.00000000000006 ppm -> 500.0: the conversion's rounding, not data
     for key, (name, factor, _) in IMU_FIELDS.items():
         v = getattr(m, name)
         if isinstance(v, tuple):
-            vals = [float(x) / factor for x in v]
+            vals = [tidy(float(x) / factor) for x in v]
             out[key] = vals[0] if len(set(vals)) == 1 and key != "vibration_band_hz" else vals
         else:
-            out[key] = float(v) / factor
+            out[key] = tidy(float(v) / factor)
     return out
 
 

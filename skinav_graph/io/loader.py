@@ -109,8 +109,8 @@ def load_run(cfg: RunConfig, config_path: str | Path) -> Run:
     if cfg.mag_calibration is not None:
         calib = MagCalibration(np.array(cfg.mag_calibration.hard_iron_uT), np.array(cfg.mag_calibration.soft_iron))
     metadata = dict(cfg.metadata or {})
-    metadata.setdefault("profiles", {"imu": cfg.sensors.imu.profile, "mag": cfg.sensors.mag.profile,
-                                     "gnss": cfg.sensors.gnss.profile})
+    for k in ("imu", "mag", "gnss"):
+        metadata.setdefault(f"{k}_profile", getattr(cfg.sensors, k).profile)
     return Run(
         name=cfg.name, frame=frame, imu=imu, gnss=gnss,
         imu_model=cfg.sensors.imu.model(), gnss_model=cfg.sensors.gnss.model(),
@@ -125,6 +125,8 @@ def run_config_mapping(run: Run, *, solve: dict | None = None, output_dir: str =
                        evaluation: dict | None = None) -> dict:
     """The run.yaml content of a native folder holding ``run`` (files named as :func:`write_run_folder` writes)."""
     profiles = run.metadata.get("profiles", {}) if isinstance(run.metadata.get("profiles"), dict) else {}
+    profiles = {k: run.metadata.get(f"{k}_profile") or profiles.get(k) for k in ("imu", "mag", "gnss")}
+    profiles = {k: v for k, v in profiles.items() if v}
     inputs = {"imu": {"file": "imu.csv", "format": "native"}, "gnss": {"file": "gnss.csv", "format": "native"}}
     if run.mag is not None:
         inputs["mag"] = {"file": "mag.csv", "format": "native"}
@@ -156,7 +158,7 @@ def run_config_mapping(run: Run, *, solve: dict | None = None, output_dir: str =
                                    "soft_iron": run.mag_calibration.soft_iron.tolist()}
     if solve:
         data["solve"] = solve
-    meta = {k: v for k, v in run.metadata.items() if k != "profiles"}
+    meta = {k: v for k, v in run.metadata.items() if k != "profiles" and not k.endswith("_profile")}
     if meta:
         data["metadata"] = _plain(meta)
     return data
@@ -185,7 +187,7 @@ def write_run_folder(folder: str | Path, run: Run, *, solve: dict | None = None,
     """
     from ..config import config_from_dict
     gnss = run.gnss if run.gnss_withheld is None else run.gnss.merged(run.gnss_withheld)
-    if evaluation is None and run.metadata.get("simulated"):
+    if evaluation is None and run.metadata.get("simulator"):
         evaluation = {"boresight": False}   # the simulated truth is in the solvers' body frame by construction
     mapping = run_config_mapping(run, solve=solve, evaluation=evaluation)
     config_from_dict(mapping)        # what we write must load: fail before anything is on disk

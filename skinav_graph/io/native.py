@@ -105,24 +105,38 @@ def read_gnss(path: str | Path) -> GnssFixes:
 
 
 # ---- trajectories ------------------------------------------------------------------------------------------
-def format_trajectory(traj: Trajectory, comments=("skinav_graph trajectory v1",), with_euler: bool = False) -> str:
+# Output precision of solutions (0.1 mm, 0.01 mm/s, 1e-10 in quaternions, 1 µs): far below any error of
+# interest, and 4x faster to write than the exact round-trip form used for input data.
+_OUTPUT_FORMATS = {"t_s": "%.6f", "pos": "%.5f", "vel": "%.5f", "quat": "%.10f", "euler": "%.5f",
+                   "sigma": "%.5g", "bias": "%.6g"}
+
+
+def format_trajectory(traj: Trajectory, comments=("skinav_graph trajectory v1",), with_euler: bool = False,
+                      exact: bool = True) -> str:
+    """Trajectory table. ``exact`` writes shortest round-trip floats (input data); otherwise output precision."""
     cols = list(TRAJ_COLUMNS)
     parts = [traj.t_s, traj.pos_n, traj.vel_n, traj.quat_nb_wxyz]
+    kinds = ["t_s"] + ["pos"] * 3 + ["vel"] * 3 + ["quat"] * 4
     if with_euler:
         cols += TRAJ_EULER_COLUMNS
         parts.append(np.degrees(euler_from_R(traj.R_nb)))
+        kinds += ["euler"] * 3
     if traj.cov_nav is not None:
         cols += TRAJ_SIGMA_COLUMNS
         parts.append(traj.sigma_nav)
+        kinds += ["sigma"] * 9
     if traj.accel_bias_b is not None and traj.gyro_bias_b is not None:
         cols += TRAJ_BIAS_COLUMNS
         parts += [traj.accel_bias_b, traj.gyro_bias_b]
+        kinds += ["bias"] * 6
     if traj.sigma_bias is not None:
         cols += TRAJ_BIAS_SIGMA_COLUMNS
         parts.append(traj.sigma_bias)
+        kinds += ["sigma"] * 6
     notes = list(comments) + ["n frame: NED tangent plane at the run origin; quat_nb maps body to n; "
                               "sigma_phi*: attitude error phi_n with R_true = Exp(phi_n) R_est"]
-    return format_table(cols, np.column_stack(parts), notes)
+    formats = None if exact else [_OUTPUT_FORMATS[k] for k in kinds]
+    return format_table(cols, np.column_stack(parts), notes, formats=formats)
 
 
 def read_trajectory(path: str | Path) -> Trajectory:

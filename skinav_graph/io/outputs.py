@@ -40,7 +40,7 @@ def format_innovations(inn: Innovations) -> str:
     data = np.column_stack([inn.t_s, inn.residual, inn.sigma, inn.nis, inn.accepted.astype(float)])
     return format_table(cols, data, [f"skinav_graph innovations v1: {inn.kind}",
                                      "residual = measured - predicted; sigma = sqrt(diag(S)); accepted 0 = rejected by the gate"],
-                        int_columns=("accepted",))
+                        int_columns=("accepted",), formats=["%.6f"] + ["%.6g"] * (2 * k + 1) + ["%d"])
 
 
 def write_solve_outputs(out_dir: str | Path, run, outputs: dict[str, SolverOutput], metrics: dict,
@@ -53,7 +53,8 @@ def write_solve_outputs(out_dir: str | Path, run, outputs: dict[str, SolverOutpu
         for solver, out in outputs.items():
             for name, traj in out.solutions.items():
                 (stage / f"{name}.csv").write_text(
-                    format_trajectory(traj, (f"skinav_graph solution v1: {name} (solver {solver})",), with_euler=True),
+                    format_trajectory(traj, (f"skinav_graph solution v1: {name} (solver {solver})",), with_euler=True,
+                                      exact=False),
                     encoding="utf-8")
             for inn in out.innovations:
                 (stage / f"innovations_{solver}_{inn.kind}.csv").write_text(format_innovations(inn), encoding="utf-8")

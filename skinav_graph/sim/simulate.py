@@ -275,7 +275,14 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
     return Run(name=f"{scenario}_seed{seed}", frame=frame, imu=imu, gnss=gnss, imu_model=imu_m, gnss_model=gnss_m,
                mag=mag, mag_model=mag_m, mag_calibration=mag_cal, lever_arm_b_m=np.asarray(settings.lever_arm_b_m),
                R_body_imu=R_body_imu, reference=reference, gates=design.gates,
-               motion_start_s=float(settings.static_duration_s), date=date, metadata=metadata)
+               motion_start_s=float(settings.static_duration_s), motion_end_s=float(design.info["motion_end_s"]),
+               date=date, epoch_gpst_unix_s=_epoch_gpst_unix_s(date), metadata=metadata)
+
+
+def _epoch_gpst_unix_s(date) -> float:
+    """Simulated runs start at 10:00 GPS time on their date (an absolute epoch for exports and time stamps)."""
+    import datetime as _dt
+    return (_dt.datetime(date.year, date.month, date.day, 10) - _dt.datetime(1970, 1, 1)).total_seconds()
 
 
 __all__ = ["simulate", "build_truth", "SimulationSettings", "OriginSettings", "SCENARIOS", "STREAMS"]
