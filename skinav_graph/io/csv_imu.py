@@ -1,0 +1,529 @@
+"""Generic delimited-text (CSV) readers for IMU and magnetometer samples, driven by a column mapping.
+
+A mapping (:class:`CsvImuMapping`, :class:`CsvMagMapping`; frozen settings, loadable from run.yaml with
+:func:`imu_mapping_from_config` / :func:`mag_mapping_from_config`) says how the table is laid out (delimiter,
+comment prefix, header or positional names), which columns hold time and data and in which declared units.
+Samples are returned in the *sensor* axes (the mounting rotation is applied by :class:`~skinav_graph.data.Run`),
+in SI units, with times in GPST Unix seconds.
+
+Time
+    ``time_unit`` s, ms, us, ns, or ``sample_time_fine`` (Xsens SampleTimeFine: 10 kHz ticks of the device clock,
+    a 32-bit counter that wraps every 4.97 days; the wrap is undone). ``time_system`` says what the numbers count
+    (:data:`skinav_graph.io.timesys.TIME_SYSTEMS`). SampleTimeFine is a device clock: it becomes absolute through
+    ``utc_columns`` (Xsens UTC_Year … UTC_Nano; rows whose ``utc_valid`` flags lack bit 0x04 "UTC valid" are not
+    used) as counter + median(UTC − counter), or stays relative to power-on (+ ``time_offset_s``) without them.
+    ``time_offset_s`` is added last (a logging latency such as −0.125 s).
+Sample-time convention
+    ``interval_end`` (the convention of :mod:`skinav_graph.data`): sample j holds the mean specific force and rate
+    over (t[j−1], t[j]], as integrating units deliver (Xsens: its Acc/Gyr outputs come from the strapdown
+    integration and its inverse, MTi User Manual MT0605P §4.9.3). ``instantaneous``: the value was measured at
+    t[j] (register reads of a consumer MEMS chip); the sample is taken to cover the interval around that instant,
+    from the midpoint with the previous stamp to the midpoint with the next, so its stamp moves to
+    (t[j] + t[j+1]) / 2 (the last one by half the previous interval). Increments (Δv, Δθ) are always
+    ``interval_end`` and are divided by their interval (the first by the second's length).
+Units
+    accel ``g`` (× ``g_mps2``, standard gravity by default) or ``m/s2``; gyro ``deg/s`` or ``rad/s``; Δv in m/s;
+    Δθ ``rad``, ``deg`` or ``quat_wxyz`` (4 columns, Xsens dq/OriInc); magnetic field ``uT``, ``gauss``, ``nT`` or
+    ``au`` (Xsens normalised units: 1 = the field strength where the magnetic calibration was done, declared in
+    ``mag_au_norm_uT``).
+Plausibility (``check_units``)
+    The median specific-force norm must be 3–30 m/s² (≈ 9.8 on Earth), a gyro column with more than 1 % of
+    |values| above 10 rad/s is in deg/s, the median field norm must be 5–200 µT, and the median interval
+    0.1 ms – 0.5 s (IMU) or – 2 s (magnetometer). A violation raises :class:`InputFileError` naming the column and
+    the unit the numbers look like.
+Errors
+    Missing/empty file, a line with a different number of fields than the header, an unparsable number, NaN/inf in a
+    used column, unsorted or duplicate times: :class:`InputFileError` with the 1-based line. Unused columns are
+    not parsed (MT Manager writes NaN or nothing in columns it has no data for).
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..data import ImuSamples, MagSamples
+from ..errors import ConfigError, DataError, InputFileError
+from ..settings import from_mapping, setting, to_mapping
+from . import timesys
+from ._common import check_increasing, read_lines
+
+STANDARD_GRAVITY_MPS2 = 9.80665
+_TIME_SCALE_S = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9, "sample_time_fine": 1e-4}
+_STF_WRAP = 2 ** 32
+_UTC_VALID_BIT = 0x04
+
+
+@dataclass(frozen=True)
+class CsvLayout:
+    """Table layout and time columns shared by the IMU and magnetometer mappings."""
+
+    delimiter: str = setting(",", doc="field separator: one character (',', ';', '\\t', ...) or 'whitespace'")
+    comment: str = setting("#", doc="lines starting with this prefix are ignored ('//' for MT Manager exports)")
+    skip_lines: int = setting(0, doc="lines skipped at the top before anything else", range=(0, None))
+    header: bool = setting(True, doc="the first non-comment line names the columns")
+    column_names: tuple[str, ...] = setting((), doc="names for the columns of a file without header (replaces "
+                                                    "the header if there is one)")
+    time: str = setting("gpst_unix_s", doc="time column: a name, or the 1-based column number as text ('1')")
+    time_unit: str = setting("s", doc="unit of the time column", choices=tuple(_TIME_SCALE_S))
+    time_system: str = setting("gpst_unix", doc=timesys.TIME_SYSTEM_DOC, choices=timesys.TIME_SYSTEMS)
+    utc_columns: tuple[str, ...] = setting((), doc="for sample_time_fine: UTC year, month, day, hour, minute, "
+                                                   "second, nanosecond columns that make the counter absolute")
+    utc_valid: str = setting("", doc="column of UTC validity flags (Xsens UTC_Valid; bit 0x04 = UTC valid)")
+    time_offset_s: float = setting(0.0, doc="added to every time stamp (e.g. a logging latency)", unit="s")
+    check_units: bool = setting(True, doc="check that the values are plausible for the declared units")
+
+    def _check_layout(self) -> None:
+        if self.delimiter != "whitespace" and len(self.delimiter) != 1:
+            raise ConfigError(f"delimiter must be one character or 'whitespace', got {self.delimiter!r}",
+                              key_path="delimiter")
+        if self.utc_columns and len(self.utc_columns) != 7:
+            raise ConfigError("utc_columns needs 7 names (year, month, day, hour, minute, second, nanosecond), "
+                              f"got {len(self.utc_columns)}", key_path="utc_columns")
+        if self.utc_columns and self.time_unit != "sample_time_fine":
+            raise ConfigError("utc_columns anchor a sample_time_fine counter; set time_unit: sample_time_fine",
+                              key_path="utc_columns")
+        if self.utc_valid and not self.utc_columns:
+            raise ConfigError("utc_valid needs utc_columns", key_path="utc_valid")
+
+
+@dataclass(frozen=True)
+class CsvImuMapping(CsvLayout):
+    """Columns and units of an IMU table (``inputs.imu.mapping`` for ``format: csv``)."""
+
+    accel: tuple[str, ...] = setting(("acc_x_g", "acc_y_g", "acc_z_g"), doc="specific force x, y, z columns "
+                                                                            "(empty when delta_v is used)")
+    accel_unit: str = setting("g", doc="unit of the accel columns", choices=("g", "m/s2"))
+    gyro: tuple[str, ...] = setting(("gyro_x_dps", "gyro_y_dps", "gyro_z_dps"), doc="angular rate x, y, z columns "
+                                                                                     "(empty when delta_angle is used)")
+    gyro_unit: str = setting("deg/s", doc="unit of the gyro columns", choices=("deg/s", "rad/s"))
+    delta_v: tuple[str, ...] = setting((), doc="velocity increment x, y, z columns in m/s (instead of accel)")
+    delta_angle: tuple[str, ...] = setting((), doc="angle increment columns: x, y, z, or w, x, y, z for "
+                                                   "quat_wxyz (instead of gyro)")
+    delta_angle_unit: str = setting("rad", doc="unit of delta_angle", choices=("rad", "deg", "quat_wxyz"))
+    sample_time: str = setting("interval_end", doc="what a stamp means: interval_end (sample covers the interval "
+                                                    "ending at the stamp) or instantaneous (measured at the stamp)",
+                               choices=("interval_end", "instantaneous"))
+    g_mps2: float = setting(STANDARD_GRAVITY_MPS2, doc="value of 1 g for accel_unit g", unit="m/s²",
+                            range=(9.7, 9.9))
+
+    def __post_init__(self) -> None:
+        self._check_layout()
+        for name, cols, inc in (("accel", self.accel, self.delta_v), ("gyro", self.gyro, self.delta_angle)):
+            inc_name = "delta_v" if name == "accel" else "delta_angle"
+            if bool(cols) == bool(inc):
+                raise ConfigError(f"give exactly one of {name} and {inc_name} (set the other to [])", key_path=name)
+            if cols and len(cols) != 3:
+                raise ConfigError(f"expected 3 column names (x, y, z), got {len(cols)}", key_path=name)
+        if self.delta_v and len(self.delta_v) != 3:
+            raise ConfigError(f"expected 3 column names (x, y, z), got {len(self.delta_v)}", key_path="delta_v")
+        n_ang = 4 if self.delta_angle_unit == "quat_wxyz" else 3
+        if self.delta_angle and len(self.delta_angle) != n_ang:
+            raise ConfigError(f"expected {n_ang} column names for delta_angle_unit {self.delta_angle_unit}, got "
+                              f"{len(self.delta_angle)}", key_path="delta_angle")
+        if (self.delta_v or self.delta_angle) and self.sample_time != "interval_end":
+            raise ConfigError("increments cover the interval that ends at their stamp: use sample_time: "
+                              "interval_end", key_path="sample_time")
+
+
+@dataclass(frozen=True)
+class CsvMagMapping(CsvLayout):
+    """Columns and units of a magnetometer table (``inputs.mag.mapping`` for ``format: csv``).
+
+    Magnetometer samples are instantaneous: their stamps are used as they are.
+    """
+
+    time: str = setting("gpst_unix_s", doc="time column: a name, or the 1-based column number as text ('1')")
+    mag: tuple[str, ...] = setting(("mag_x_uT", "mag_y_uT", "mag_z_uT"), doc="magnetic field x, y, z columns")
+    mag_unit: str = setting("uT", doc="unit of the mag columns", choices=("uT", "gauss", "nT", "au"))
+    mag_au_norm_uT: float | None = setting(None, doc="field strength (µT) that 1 a.u. stands for (mag_unit au: "
+                                                     "the local field where the magnetic calibration was done, "
+                                                     "e.g. from skinav_graph.earth.reference_field_n_uT)",
+                                           unit="µT", range=(10.0, 80.0))
+
+    def __post_init__(self) -> None:
+        self._check_layout()
+        if len(self.mag) != 3:
+            raise ConfigError(f"expected 3 column names (x, y, z), got {len(self.mag)}", key_path="mag")
+        if self.mag_unit == "au" and self.mag_au_norm_uT is None:
+            raise ConfigError("mag_unit au (normalised) needs mag_au_norm_uT, the field strength that 1 a.u. stands "
+                              "for", key_path="mag_au_norm_uT")
+
+
+_XSENS_UTC = ("UTC_Year", "UTC_Month", "UTC_Day", "UTC_Hour", "UTC_Minute", "UTC_Second", "UTC_Nano")
+_XSENS_LAYOUT = dict(delimiter="\t", comment="//", time="SampleTimeFine", time_unit="sample_time_fine",
+                     time_system="utc", utc_columns=_XSENS_UTC, utc_valid="UTC_Valid")
+
+#: Ready mappings. ``gpst_unix_g_dps``: the shared data sets' ``imu_*_gpst_raw.csv`` (header gpst_unix_s,
+#: acc_x_g … gyro_z_dps; consumer MEMS register reads, hence instantaneous). ``xsens_mt_manager``: an MT Manager
+#: ASCII export (tab-separated, '//' header comments; Acc_* m/s², Gyr_* rad/s, Mag_* a.u. per the MTi Family
+#: Reference Manual MT1600P §4.3 and the MTi User Manual MT0605P §4.9/4.12; SampleTimeFine anchored by UTC_*).
+IMU_MAPPING_PRESETS: dict[str, CsvImuMapping] = {
+    "gpst_unix_g_dps": CsvImuMapping(sample_time="instantaneous"),
+    "xsens_mt_manager": CsvImuMapping(**_XSENS_LAYOUT, accel=("Acc_X", "Acc_Y", "Acc_Z"), accel_unit="m/s2",
+                                      gyro=("Gyr_X", "Gyr_Y", "Gyr_Z"), gyro_unit="rad/s",
+                                      sample_time="interval_end"),
+    "xsens_mt_manager_increments": CsvImuMapping(**_XSENS_LAYOUT, accel=(), gyro=(),
+                                                 delta_v=("dv[1]", "dv[2]", "dv[3]"),
+                                                 delta_angle=("dq_W", "dq_X", "dq_Y", "dq_Z"),
+                                                 delta_angle_unit="quat_wxyz"),
+}
+#: ``xsens_mt_manager`` needs ``mag_au_norm_uT`` added by the user.
+MAG_MAPPING_PRESETS: dict[str, dict] = {
+    "xsens_mt_manager": dict(_XSENS_LAYOUT, mag=("Mag_X", "Mag_Y", "Mag_Z"), mag_unit="au"),
+}
+
+
+def _mapping_from_config(cls, presets: dict, data, key_path: str, file):
+    """A mapping from a preset name, or a dict of fields (optionally ``preset:`` plus overrides)."""
+    if data is None:
+        data = {}
+    if isinstance(data, str):
+        data = {"preset": data}
+    if not isinstance(data, dict):
+        raise ConfigError(f"expected a preset name or a mapping of columns, got {type(data).__name__}",
+                          key_path=key_path, file=file)
+    data = dict(data)
+    base = {}
+    if "preset" in data:
+        name = data.pop("preset")
+        if name not in presets:
+            sug = difflib.get_close_matches(str(name), list(presets), n=1)
+            hint = f"; did you mean '{sug[0]}'?" if sug else f"; presets: {', '.join(presets)}"
+            raise ConfigError(f"unknown preset {name!r}{hint}", key_path=f"{key_path}.preset", file=file)
+        p = presets[name]
+        base = to_mapping(p) if dataclasses.is_dataclass(p) else dict(p)
+        base = {k: list(v) if isinstance(v, tuple) else v for k, v in base.items()}
+    try:
+        return from_mapping(cls, {**base, **data}, key_path, file)
+    except ConfigError as err:
+        # Cross-field checks in __post_init__ name only the field: prefix the mapping's own key path.
+        own = f"key '{err.key_path}': "
+        if key_path and err.key_path and not err.key_path.startswith(key_path) and str(err).startswith(own):
+            raise ConfigError(str(err)[len(own):], key_path=f"{key_path}.{err.key_path}", file=file) from None
+        raise
+
+
+def imu_mapping_from_config(data, key_path: str = "mapping", file: str | None = None) -> CsvImuMapping:
+    """:class:`CsvImuMapping` from run.yaml: a preset name (:data:`IMU_MAPPING_PRESETS`), or a mapping of fields
+    with an optional ``preset`` key whose values the other keys override."""
+    return _mapping_from_config(CsvImuMapping, IMU_MAPPING_PRESETS, data, key_path, file)
+
+
+def mag_mapping_from_config(data, key_path: str = "mapping", file: str | None = None) -> CsvMagMapping:
+    """:class:`CsvMagMapping` from run.yaml (see :func:`imu_mapping_from_config`)."""
+    return _mapping_from_config(CsvMagMapping, MAG_MAPPING_PRESETS, data, key_path, file)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Table reading
+
+
+@dataclass
+class _Table:
+    path: Path
+    names: list[str]
+    lines: list[str]          # data lines
+    line_no: np.ndarray       # their 1-based file line numbers
+    header_line: int | None
+    delimiter: str | None     # None: whitespace
+    _cache: dict = dataclasses.field(default_factory=dict)
+
+    def index(self, ref: str, what: str) -> int:
+        if ref in self.names:
+            return self.names.index(ref)
+        if ref.isdigit() and 1 <= int(ref) <= len(self.names):
+            return int(ref) - 1
+        close = difflib.get_close_matches(ref, self.names, n=1, cutoff=0.6)
+        hint = f"; did you mean {close[0]!r}?" if close else f"; columns are: {', '.join(self.names)}"
+        raise InputFileError(self.path, f"{what} column {ref!r} not found{hint}", line=self.header_line)
+
+    def split(self, text: str) -> list[str]:
+        return text.split() if self.delimiter is None else text.split(self.delimiter)
+
+    def preload(self, refs: list[str], what: str) -> None:
+        """Parse these columns in one pass (numbers() then serves them from the cache)."""
+        cols = sorted({self.index(r, what) for r in refs} - set(self._cache))
+        if cols:
+            a = self._parse(cols, [self.names[c] for c in cols], empty_is_nan=False)
+            self._cache.update({c: a[:, k] for k, c in enumerate(cols)})
+
+    def numbers(self, cols: list[int], labels: list[str], *, empty_is_nan: bool = False) -> np.ndarray:
+        """(N, len(cols)) floats of the given columns; bad fields raise naming line and column."""
+        if not empty_is_nan and all(c in self._cache for c in cols):
+            return np.column_stack([self._cache[c] for c in cols])
+        return self._parse(cols, labels, empty_is_nan=empty_is_nan)
+
+    def _parse(self, cols: list[int], labels: list[str], *, empty_is_nan: bool) -> np.ndarray:
+        kw = {}
+        if empty_is_nan:
+            kw["converters"] = {c: (lambda s: float(s) if s.strip() else np.nan) for c in cols}
+        try:
+            a = np.loadtxt(self.lines, delimiter=self.delimiter, usecols=cols, ndmin=2, comments=None,
+                           dtype=float, **kw)
+        except ValueError:
+            self._locate_bad_field(cols, labels, empty_is_nan)
+            raise InputFileError(self.path, "cannot parse the numbers") from None
+        if not empty_is_nan:
+            bad = ~np.isfinite(a)
+            if bad.any():
+                r, c = (int(x) for x in np.argwhere(bad)[0])
+                raise InputFileError(self.path, f"column {labels[c]!r}: value {self.split(self.lines[r])[cols[c]].strip()!r}"
+                                                " is not a finite number", line=int(self.line_no[r]))
+        return a
+
+    def _locate_bad_field(self, cols, labels, empty_is_nan) -> None:
+        for r, text in enumerate(self.lines):
+            fields = self.split(text)
+            for c, lab in zip(cols, labels):
+                tok = fields[c].strip()
+                if empty_is_nan and not tok:
+                    continue
+                try:
+                    float(tok)
+                except ValueError:
+                    shown = "an empty field" if not tok else repr(tok)
+                    raise InputFileError(self.path, f"column {lab!r}: cannot parse {shown} as a number",
+                                         line=int(self.line_no[r])) from None
+
+
+def _read_table(path: Path, layout: CsvLayout) -> _Table:
+    lines = read_lines(path)
+    delim = None if layout.delimiter == "whitespace" else layout.delimiter
+    split = (lambda s: s.split()) if delim is None else (lambda s: s.split(delim))
+    comment = layout.comment
+    i = layout.skip_lines
+    n = len(lines)
+
+    def skip(k):
+        while k < n and (not lines[k].strip() or (comment and lines[k].lstrip().startswith(comment))):
+            k += 1
+        return k
+
+    i = skip(i)
+    header_line = None
+    names: list[str] = []
+    if layout.header:
+        if i >= n:
+            raise InputFileError(path, "no header line (only comments or blank lines)")
+        names = [c.strip().strip('"').strip("'") for c in split(lines[i])]
+        header_line = i + 1
+        i = skip(i + 1)
+    if layout.column_names:
+        names = list(layout.column_names)
+    rest = lines[i:]
+    if comment:
+        keep = [k for k, s in enumerate(rest) if s.strip() and not s.lstrip().startswith(comment)]
+    else:
+        keep = [k for k, s in enumerate(rest) if s.strip()]
+    if len(keep) == len(rest):
+        data, line_no = rest, np.arange(i + 1, n + 1)
+    else:
+        data = [rest[k] for k in keep]
+        line_no = np.array(keep, dtype=np.int64) + i + 1
+    if not data:
+        raise InputFileError(path, "no data lines" + (" after the header" if header_line else ""))
+    if not names:
+        names = [str(j + 1) for j in range(len(split(data[0])))]
+    ncol = len(names)
+    if delim is None:
+        counts = np.fromiter(map(len, map(str.split, data)), np.int64, len(data))
+    else:
+        counts = np.fromiter(map(lambda s: s.count(delim), data), np.int64, len(data)) + 1
+    bad = np.flatnonzero(counts != ncol)
+    if bad.size:
+        r = int(bad[0])
+        src = "the header" if header_line and not layout.column_names else "column_names"
+        raise InputFileError(path, f"expected {ncol} fields as in {src}, got {int(counts[r])}", line=int(line_no[r]))
+    return _Table(path, names, data, np.asarray(line_no), header_line, delim)
+
+
+def _times(tab: _Table, layout: CsvLayout, what: str) -> np.ndarray:
+    """Absolute time stamps (GPST Unix s) of the table's rows, checked for order."""
+    ti = tab.index(layout.time, "time")
+    raw = tab.numbers([ti], [layout.time])[:, 0]
+    if layout.time_unit == "sample_time_fine":
+        ticks = raw.copy()
+        wraps = np.diff(ticks) < -_STF_WRAP / 2      # counter wrapped around 2**32
+        ticks[1:] += np.cumsum(wraps) * float(_STF_WRAP)
+        t = ticks * _TIME_SCALE_S["sample_time_fine"]
+        check_increasing(tab.path, t, tab.line_no, f"time ({layout.time}, unwrapped)")
+        if layout.utc_columns:
+            t = t + _utc_anchor(tab, layout, t)
+    else:
+        t = raw * _TIME_SCALE_S[layout.time_unit]
+        check_increasing(tab.path, t, tab.line_no, f"time ({layout.time})")
+        try:
+            t = timesys.gpst_unix_from_numeric(t, layout.time_system)
+        except DataError as err:
+            raise InputFileError(tab.path, f"time column {layout.time!r} ({layout.time_unit}, "
+                                           f"{layout.time_system}): {err}") from None
+    t = t + layout.time_offset_s
+    if layout.check_units:
+        _check_time_unit(tab, layout, raw, what)
+    absolute = layout.time_unit != "sample_time_fine" or bool(layout.utc_columns)
+    if absolute and t[0] < timesys.GPS_EPOCH_UNIX_S:
+        raise InputFileError(tab.path, f"time column {layout.time!r}: first stamp {t[0]!r} s is before 1980 as "
+                                       f"{layout.time_system} {layout.time_unit}: not an absolute GPS time (wrong "
+                                       "time_system or time_unit? relative times need time_offset_s)",
+                             line=int(tab.line_no[0]))
+    return t
+
+
+def _utc_anchor(tab: _Table, layout: CsvLayout, t_counter: np.ndarray) -> float:
+    cols = [tab.index(c, "utc") for c in layout.utc_columns]
+    labels = list(layout.utc_columns)
+    if layout.utc_valid:
+        cols.append(tab.index(layout.utc_valid, "utc_valid"))
+        labels.append(layout.utc_valid)
+    u = tab.numbers(cols, labels, empty_is_nan=True)
+    ok = np.isfinite(u[:, :7]).all(axis=1)
+    if layout.utc_valid:
+        flags = np.nan_to_num(u[:, 7], nan=0.0).astype(np.int64)
+        ok &= (flags & _UTC_VALID_BIT) != 0
+    if not ok.any():
+        raise InputFileError(tab.path, "no row has a valid UTC time to anchor the SampleTimeFine counter (set "
+                                       "utc_columns: [] for device-relative times)")
+    y, mo, d, hh, mi, ss, nano = (u[ok, k] for k in range(7))
+    try:
+        utc = np.asarray(timesys.gpst_unix_from_utc_calendar(y, mo, d, hh, mi, np.zeros_like(ss)), float)
+    except DataError as err:
+        raise InputFileError(tab.path, f"UTC columns: {err}") from None
+    utc = utc + ss + nano * 1e-9
+    return float(np.median(utc - t_counter[ok]))
+
+
+def _check_time_unit(tab: _Table, layout: CsvLayout, raw: np.ndarray, what: str) -> None:
+    if len(raw) < 3:
+        return
+    scale = _TIME_SCALE_S[layout.time_unit]
+    dt = float(np.median(np.diff(raw))) * scale
+    hi = 0.5 if what == "IMU" else 2.0
+    if 1e-4 <= dt <= hi:
+        return
+    looks = [u for u, s in _TIME_SCALE_S.items() if u != "sample_time_fine" and 1e-4 <= dt / scale * s <= hi]
+    hint = f"; the numbers look like {looks[0]}" if looks else ""
+    raise InputFileError(tab.path, f"time column {layout.time!r} declared {layout.time_unit}: median {what} sample "
+                                   f"interval {dt:.3g} s is implausible{hint}", line=tab.header_line)
+
+
+def _sample_intervals(t: np.ndarray) -> np.ndarray:
+    d = np.diff(t)
+    return np.concatenate([d[:1], d])
+
+
+def _rotvec_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    q = np.where(q[:, :1] < 0, -q, q)                  # the short way round
+    v = q[:, 1:]
+    s = np.linalg.norm(v, axis=1)
+    angle = 2.0 * np.arctan2(s, q[:, 0])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(s > 1e-12, angle / s, 2.0)        # small angles: θ ≈ 2·v
+    return v * k[:, None]
+
+
+def _unit_error(tab: _Table, what: str, cols: tuple[str, ...], declared: str, message: str) -> InputFileError:
+    return InputFileError(tab.path, f"{what} column{'s' if len(cols) > 1 else ''} {', '.join(cols)} declared "
+                                    f"{declared}: {message}", line=tab.header_line)
+
+
+def _check_accel(tab: _Table, cols: tuple[str, ...], declared: str, f_mps2: np.ndarray, raw: np.ndarray) -> None:
+    med = float(np.median(np.linalg.norm(f_mps2, axis=1)))
+    if 3.0 <= med <= 30.0:
+        return
+    r = float(np.median(np.linalg.norm(raw, axis=1)))
+    looks = ("g" if 0.3 <= r <= 3.0 else "m/s2" if 3.0 <= r <= 30.0
+             else "milli-g (not supported: convert to g)" if 300.0 <= r <= 3000.0 else "no known unit")
+    raise _unit_error(tab, "accel", cols, declared, f"median specific-force norm {med:.3g} m/s² is implausible "
+                                                    f"(≈ 9.8 expected); the numbers look like {looks}")
+
+
+def read_imu_csv(path: str | Path, mapping: CsvImuMapping | None = None) -> ImuSamples:
+    """IMU samples (sensor axes, SI, GPST Unix seconds, interval-end convention) from a delimited text file."""
+    m = mapping or CsvImuMapping()
+    path = Path(path)
+    tab = _read_table(path, m)
+    tab.preload([m.time, *m.accel, *m.gyro, *m.delta_v, *m.delta_angle], "IMU")
+    t = _times(tab, m, "IMU")
+    if m.sample_time == "instantaneous":
+        # A sample measured at t[j] stands for the interval between the midpoints with its neighbours.
+        t = np.concatenate([0.5 * (t[:-1] + t[1:]), [t[-1] + 0.5 * (t[-1] - t[-2])]]) if len(t) > 1 else t
+    dt = _sample_intervals(t) if len(t) > 1 else np.ones(1)
+
+    if m.accel:
+        raw_a = tab.numbers([tab.index(c, "accel") for c in m.accel], list(m.accel))
+        f = raw_a * (m.g_mps2 if m.accel_unit == "g" else 1.0)
+        a_cols = m.accel
+    else:
+        raw_a = tab.numbers([tab.index(c, "delta_v") for c in m.delta_v], list(m.delta_v))
+        f = raw_a / dt[:, None]
+        a_cols = m.delta_v
+    if m.gyro:
+        raw_w = tab.numbers([tab.index(c, "gyro") for c in m.gyro], list(m.gyro))
+        w = np.radians(raw_w) if m.gyro_unit == "deg/s" else raw_w.copy()
+        w_cols, w_unit, w_raw_rate = m.gyro, m.gyro_unit, raw_w
+    else:
+        raw_d = tab.numbers([tab.index(c, "delta_angle") for c in m.delta_angle], list(m.delta_angle))
+        if m.delta_angle_unit == "quat_wxyz":
+            if (np.linalg.norm(raw_d, axis=1) < 0.5).any():
+                r = int(np.argmax(np.linalg.norm(raw_d, axis=1) < 0.5))
+                raise InputFileError(path, "delta_angle quaternion is far from unit norm", line=int(tab.line_no[r]))
+            ang = _rotvec_from_quat_wxyz(raw_d)
+        else:
+            ang = np.radians(raw_d) if m.delta_angle_unit == "deg" else raw_d
+        w = ang / dt[:, None]
+        w_cols, w_unit, w_raw_rate = m.delta_angle, "rad/s", w
+
+    if m.check_units and len(t) >= 3:
+        if m.accel:
+            _check_accel(tab, a_cols, m.accel_unit, f, raw_a)
+        else:
+            _check_accel(tab, a_cols, "m/s (increments)", f, f)
+        if w_unit == "rad/s":
+            frac = (np.abs(w_raw_rate) > 10.0).mean(axis=0)
+            if frac.max() > 0.01:
+                j = int(np.argmax(frac))
+                raise _unit_error(tab, "gyro", (w_cols[j],), "rad/s" if m.gyro else "an angle increment",
+                                  f"{100 * frac[j]:.1f} % of the rates exceed 10 rad/s (573 °/s); the numbers look "
+                                  "like deg/s")
+    try:
+        return ImuSamples(t, f, w)
+    except DataError as err:
+        raise InputFileError(path, str(err)) from None
+
+
+_MAG_SCALE_UT = {"uT": 1.0, "gauss": 100.0, "nT": 1e-3}
+
+
+def read_mag_csv(path: str | Path, mapping: CsvMagMapping | None = None) -> MagSamples:
+    """Magnetometer samples (sensor axes, µT, GPST Unix seconds) from a delimited text file."""
+    m = mapping or CsvMagMapping()
+    path = Path(path)
+    tab = _read_table(path, m)
+    tab.preload([m.time, *m.mag], "mag")
+    t = _times(tab, m, "magnetometer")
+    raw = tab.numbers([tab.index(c, "mag") for c in m.mag], list(m.mag))
+    scale = m.mag_au_norm_uT if m.mag_unit == "au" else _MAG_SCALE_UT[m.mag_unit]
+    b = raw * scale
+    if m.check_units and len(t) >= 3:
+        med = float(np.median(np.linalg.norm(b, axis=1)))
+        if not 5.0 <= med <= 200.0:
+            r = float(np.median(np.linalg.norm(raw, axis=1)))
+            if 5.0 <= r <= 200.0:
+                looks = "uT"
+            elif 0.05 <= r <= 2.0:
+                looks = "gauss (or normalised a.u.)"
+            elif 5e3 <= r <= 2e5:
+                looks = "nT"
+            else:
+                looks = "no known unit"
+            raise _unit_error(tab, "mag", m.mag, m.mag_unit, f"median field norm {med:.3g} µT is implausible (Earth: "
+                                                            f"22–67 µT); the numbers look like {looks}")
+    try:
+        return MagSamples(t, b)
+    except DataError as err:
+        raise InputFileError(path, str(err)) from None

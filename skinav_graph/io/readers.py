@@ -1,0 +1,82 @@
+"""One entry point per sensor for the pipeline: format name + options mapping (from run.yaml) → data model.
+
+``inputs.gnss: {file, format, options}`` with format ``rtklib_pos`` (:class:`RtklibPosOptions`), ``nmea``
+(:class:`~skinav_graph.io.nmea.NmeaOptions`) or ``ubx`` (:class:`~skinav_graph.io.ubx.UbxOptions`);
+``inputs.imu|mag: {file, format: csv, mapping}`` with a mapping for
+:func:`~skinav_graph.io.csv_imu.imu_mapping_from_config` / :func:`~skinav_graph.io.csv_imu.mag_mapping_from_config`
+(a preset name, or fields with an optional ``preset``). Every reader returns GPST Unix seconds.
+"""
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..data import GnssFixes, ImuSamples, MagSamples
+from ..errors import ConfigError
+from ..settings import from_mapping, setting
+from . import timesys
+from .csv_imu import imu_mapping_from_config, mag_mapping_from_config, read_imu_csv, read_mag_csv
+from .nmea import NmeaOptions, read_nmea
+from .rtklib import read_rtklib_pos
+from .ubx import UbxOptions, read_ubx
+
+
+@dataclass(frozen=True)
+class RtklibPosOptions:
+    """Options for ``format: rtklib_pos``."""
+
+    time_system: str | None = setting(None, doc="override the header's time label (gpst/gpst_unix: GPS scale, "
+                                                "utc/unix_utc: UTC scale)", choices=timesys.TIME_SYSTEMS)
+    geoid_separation_m: float | None = setting(None, doc="geoid undulation N added to every height, for files "
+                                                         "whose heights are above the geoid (h = H + N)", unit="m")
+
+
+GNSS_FORMATS = {"rtklib_pos": RtklibPosOptions, "nmea": NmeaOptions, "ubx": UbxOptions}
+SAMPLE_FORMATS = ("csv",)
+
+
+def _check_format(fmt: str, valid, key_path: str, file) -> None:
+    if fmt not in valid:
+        sug = difflib.get_close_matches(str(fmt), list(valid), n=1)
+        hint = f"; did you mean '{sug[0]}'?" if sug else ""
+        raise ConfigError(f"unknown format {fmt!r}: expected one of {', '.join(valid)}{hint}",
+                          key_path=f"{key_path}.format" if key_path else "format", file=file)
+
+
+def gnss_options_from_config(fmt: str, options: dict | None, key_path: str = "inputs.gnss.options",
+                             file: str | None = None):
+    """The options object of a GNSS format from a run.yaml mapping (unknown keys rejected with the key path)."""
+    _check_format(fmt, GNSS_FORMATS, key_path.rsplit(".", 1)[0], file)
+    return from_mapping(GNSS_FORMATS[fmt], options, key_path, file)
+
+
+def read_gnss(path: str | Path, fmt: str, options=None, *, key_path: str = "inputs.gnss.options",
+              file: str | None = None) -> GnssFixes:
+    """GNSS fixes from ``path`` in format ``fmt``; ``options`` is an options object or a run.yaml mapping."""
+    if options is None or isinstance(options, dict):
+        options = gnss_options_from_config(fmt, options, key_path, file)
+    _check_format(fmt, GNSS_FORMATS, key_path.rsplit(".", 1)[0], file)
+    if fmt == "rtklib_pos":
+        return read_rtklib_pos(path, time_system=options.time_system, geoid_separation_m=options.geoid_separation_m)
+    if fmt == "nmea":
+        return read_nmea(path, options)
+    return read_ubx(path, options)
+
+
+def read_imu(path: str | Path, fmt: str = "csv", mapping=None, *, key_path: str = "inputs.imu.mapping",
+             file: str | None = None) -> ImuSamples:
+    """IMU samples (sensor axes) from ``path``; ``mapping`` is a CsvImuMapping, a preset name or a mapping."""
+    _check_format(fmt, SAMPLE_FORMATS, key_path.rsplit(".", 1)[0], file)
+    if not hasattr(mapping, "accel"):
+        mapping = imu_mapping_from_config(mapping, key_path, file)
+    return read_imu_csv(path, mapping)
+
+
+def read_mag(path: str | Path, fmt: str = "csv", mapping=None, *, key_path: str = "inputs.mag.mapping",
+             file: str | None = None) -> MagSamples:
+    """Magnetometer samples (sensor axes, µT) from ``path``; ``mapping`` as for :func:`read_imu`."""
+    _check_format(fmt, SAMPLE_FORMATS, key_path.rsplit(".", 1)[0], file)
+    if not hasattr(mapping, "mag"):
+        mapping = mag_mapping_from_config(mapping, key_path, file)
+    return read_mag_csv(path, mapping)
