@@ -244,9 +244,9 @@ class _Table:
     def split(self, text: str) -> list[str]:
         return text.split() if self.delimiter is None else text.split(self.delimiter)
 
-    def preload(self, refs: list[str], what: str) -> None:
-        """Parse these columns in one pass (numbers() then serves them from the cache)."""
-        cols = sorted({self.index(r, what) for r in refs} - set(self._cache))
+    def preload(self, refs: list[tuple[str, str]]) -> None:
+        """Parse these (column, field) references in one pass (numbers() then serves them from the cache)."""
+        cols = sorted({self.index(r, what) for r, what in refs} - set(self._cache))
         if cols:
             a = self._parse(cols, [self.names[c] for c in cols], empty_is_nan=False)
             self._cache.update({c: a[:, k] for k, c in enumerate(cols)})
@@ -447,7 +447,8 @@ def read_imu_csv(path: str | Path, mapping: CsvImuMapping | None = None) -> ImuS
     m = mapping or CsvImuMapping()
     path = Path(path)
     tab = _read_table(path, m)
-    tab.preload([m.time, *m.accel, *m.gyro, *m.delta_v, *m.delta_angle], "IMU")
+    tab.preload([(m.time, "time")] + [(c, k) for k in ("accel", "gyro", "delta_v", "delta_angle")
+                                       for c in getattr(m, k)])
     t = _times(tab, m, "IMU")
     if m.sample_time == "instantaneous":
         # A sample measured at t[j] stands for the interval between the midpoints with its neighbours.
@@ -504,7 +505,7 @@ def read_mag_csv(path: str | Path, mapping: CsvMagMapping | None = None) -> MagS
     m = mapping or CsvMagMapping()
     path = Path(path)
     tab = _read_table(path, m)
-    tab.preload([m.time, *m.mag], "mag")
+    tab.preload([(m.time, "time")] + [(c, "mag") for c in m.mag])
     t = _times(tab, m, "magnetometer")
     raw = tab.numbers([tab.index(c, "mag") for c in m.mag], list(m.mag))
     scale = m.mag_au_norm_uT if m.mag_unit == "au" else _MAG_SCALE_UT[m.mag_unit]

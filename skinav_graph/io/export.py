@@ -220,3 +220,25 @@ def write_exports(folder: str | Path, name: str, traj: Trajectory, frame: LocalF
         written.append(write_kml(folder / f"{name}.kml", traj, frame, epoch_gpst_unix_s, rate_hz=s.rate_hz, name=name,
                                  gates=gates, geoid_separation_m=s.geoid_separation_m, linestring=s.kml_linestring))
     return written
+
+
+EXPORT_KINDS = ("csv", "gpx", "kml")
+
+
+def write_export(kind: str, path: str | Path, traj: Trajectory, run, settings: ExportSettings | None = None) -> Path:
+    """One export of ``traj`` for the pipeline: ``kind`` csv, gpx or kml, with the frame, epoch and gates of
+    ``run`` (a :class:`~skinav_graph.data.Run` whose ``epoch_gpst_unix_s`` is set)."""
+    s = settings or ExportSettings()
+    epoch = getattr(run, "epoch_gpst_unix_s", None)
+    if epoch is None or not math.isfinite(epoch) or epoch < timesys.GPS_EPOCH_UNIX_S:
+        raise DataError(f"export {kind}: the run has no absolute epoch (epoch_gpst_unix_s = {epoch!r}); exports "
+                        "need GPS time")
+    if kind == "csv":
+        return write_trajectory_csv(path, traj, run.frame, epoch)
+    if kind == "gpx":
+        return write_gpx(path, traj, run.frame, epoch, rate_hz=s.rate_hz, name=run.name,
+                         geoid_separation_m=s.geoid_separation_m)
+    if kind == "kml":
+        return write_kml(path, traj, run.frame, epoch, rate_hz=s.rate_hz, name=run.name, gates=run.gates,
+                         geoid_separation_m=s.geoid_separation_m, linestring=s.kml_linestring)
+    raise DataError(f"unknown export kind {kind!r}; expected one of {', '.join(EXPORT_KINDS)}")

@@ -1,6 +1,6 @@
 """One entry point per sensor for the pipeline: format name + options mapping (from run.yaml) → data model.
 
-``inputs.gnss: {file, format, options}`` with format ``rtklib_pos`` (:class:`RtklibPosOptions`), ``nmea``
+``inputs.gnss: {file, format, time_system, date, options}`` with format ``rtklib_pos`` (:class:`RtklibPosOptions`), ``nmea``
 (:class:`~skinav_graph.io.nmea.NmeaOptions`) or ``ubx`` (:class:`~skinav_graph.io.ubx.UbxOptions`);
 ``inputs.imu|mag: {file, format: csv, mapping}`` with a mapping for
 :func:`~skinav_graph.io.csv_imu.imu_mapping_from_config` / :func:`~skinav_graph.io.csv_imu.mag_mapping_from_config`
@@ -8,6 +8,8 @@
 """
 from __future__ import annotations
 
+import dataclasses
+import datetime as _dt
 import difflib
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +18,7 @@ from ..data import GnssFixes, ImuSamples, MagSamples
 from ..errors import ConfigError
 from ..settings import from_mapping, setting
 from . import timesys
-from .csv_imu import imu_mapping_from_config, mag_mapping_from_config, read_imu_csv, read_mag_csv
+from .csv_imu import CsvImuMapping, CsvMagMapping, imu_mapping_from_config, mag_mapping_from_config, read_imu_csv, read_mag_csv
 from .nmea import NmeaOptions, read_nmea
 from .rtklib import read_rtklib_pos
 from .ubx import UbxOptions, read_ubx
@@ -51,12 +53,43 @@ def gnss_options_from_config(fmt: str, options: dict | None, key_path: str = "in
     return from_mapping(GNSS_FORMATS[fmt], options, key_path, file)
 
 
-def read_gnss(path: str | Path, fmt: str, options=None, *, key_path: str = "inputs.gnss.options",
-              file: str | None = None) -> GnssFixes:
-    """GNSS fixes from ``path`` in format ``fmt``; ``options`` is an options object or a run.yaml mapping."""
+def _parse_date(value, key_path: str, file):
+    if value is None or isinstance(value, _dt.date):
+        return value
+    try:
+        return _dt.date.fromisoformat(str(value))
+    except ValueError:
+        raise ConfigError(f"expected a date YYYY-MM-DD, got {value!r}", key_path=key_path, file=file) from None
+
+
+def read_gnss(path: str | Path, spec, options=None, *, key_path: str = "inputs.gnss", file: str | None = None
+              ) -> GnssFixes:
+    """GNSS fixes (GPST Unix seconds) from ``path``.
+
+    ``spec`` is the format name, or the run.yaml input section (an object with ``format`` and optionally
+    ``time_system``, ``date`` and ``options``, like :class:`skinav_graph.config.GnssInput`); ``options`` is an
+    options object or a mapping of the format's options (``time_system`` and ``date`` of the section override it).
+    """
+    fmt = spec if isinstance(spec, str) else spec.format
+    _check_format(fmt, GNSS_FORMATS, key_path, file)
+    cls = GNSS_FORMATS[fmt]
+    if options is None and not isinstance(spec, str):
+        options = getattr(spec, "options", None)
     if options is None or isinstance(options, dict):
-        options = gnss_options_from_config(fmt, options, key_path, file)
-    _check_format(fmt, GNSS_FORMATS, key_path.rsplit(".", 1)[0], file)
+        options = from_mapping(cls, options, f"{key_path}.options", file)
+    overrides = {}
+    if not isinstance(spec, str):
+        if getattr(spec, "time_system", None) is not None:
+            overrides["time_system"] = spec.time_system
+        if getattr(spec, "date", None) is not None:
+            if fmt != "nmea":
+                raise ConfigError(f"date is only used by format nmea, not {fmt}", key_path=f"{key_path}.date",
+                                  file=file)
+            overrides["date"] = _parse_date(spec.date, f"{key_path}.date", file)
+    if "time_system" in overrides and fmt == "ubx":
+        raise ConfigError("UBX NAV-PVT carries GPS time of week and UTC: time_system cannot be overridden",
+                          key_path=f"{key_path}.time_system", file=file)
+    options = dataclasses.replace(options, **overrides)
     if fmt == "rtklib_pos":
         return read_rtklib_pos(path, time_system=options.time_system, geoid_separation_m=options.geoid_separation_m)
     if fmt == "nmea":
@@ -64,11 +97,22 @@ def read_gnss(path: str | Path, fmt: str, options=None, *, key_path: str = "inpu
     return read_ubx(path, options)
 
 
+def read_sensor_csv(kind: str, path: str | Path, mapping=None, *, key_path: str | None = None,
+                    file: str | None = None):
+    """``kind`` "imu" → :class:`ImuSamples`, "mag" → :class:`MagSamples` from a CSV file with ``mapping`` (a
+    mapping object, a preset name, or a run.yaml mapping of fields with an optional ``preset``)."""
+    if kind == "imu":
+        return read_imu(path, "csv", mapping, key_path=key_path or "inputs.imu.mapping", file=file)
+    if kind == "mag":
+        return read_mag(path, "csv", mapping, key_path=key_path or "inputs.mag.mapping", file=file)
+    raise ConfigError(f"unknown sensor kind {kind!r} (imu or mag)")
+
+
 def read_imu(path: str | Path, fmt: str = "csv", mapping=None, *, key_path: str = "inputs.imu.mapping",
              file: str | None = None) -> ImuSamples:
     """IMU samples (sensor axes) from ``path``; ``mapping`` is a CsvImuMapping, a preset name or a mapping."""
     _check_format(fmt, SAMPLE_FORMATS, key_path.rsplit(".", 1)[0], file)
-    if not hasattr(mapping, "accel"):
+    if not isinstance(mapping, CsvImuMapping):
         mapping = imu_mapping_from_config(mapping, key_path, file)
     return read_imu_csv(path, mapping)
 
@@ -77,6 +121,6 @@ def read_mag(path: str | Path, fmt: str = "csv", mapping=None, *, key_path: str 
              file: str | None = None) -> MagSamples:
     """Magnetometer samples (sensor axes, µT) from ``path``; ``mapping`` as for :func:`read_imu`."""
     _check_format(fmt, SAMPLE_FORMATS, key_path.rsplit(".", 1)[0], file)
-    if not hasattr(mapping, "mag"):
+    if not isinstance(mapping, CsvMagMapping):
         mapping = mag_mapping_from_config(mapping, key_path, file)
     return read_mag_csv(path, mapping)

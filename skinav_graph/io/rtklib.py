@@ -221,7 +221,7 @@ def read_rtklib_pos(path: str | Path, *, time_system: str | None = None,
     bad = ~np.isfinite(num)
     if bad.any():
         k, j = (int(x) for x in np.argwhere(bad)[0])
-        raise InputFileError(path, f"{_name_at(names, widths, j + 2)}: value {num[k, j]!r} is not finite",
+        raise InputFileError(path, f"{_name_at(names, widths, j + 2)}: value {float(num[k, j])} is not finite",
                              line=int(line_no[k]))
     C = lambda key, k=0: num[:, col[key] + k - 2]
 

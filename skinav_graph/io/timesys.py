@@ -181,6 +181,7 @@ def gpst_unix_from_calendar(year, month, day, hour=0, minute=0, second=0.0):
     if np.any((s < 0) | (s >= 60)):
         raise DataError(f"seconds must be in [0, 60) on the GPS scale, got {second}")
     out = base + s
+    _check_not_before_gps_epoch(out, "GPS time")
     return out if np.ndim(out) else float(out)
 
 
