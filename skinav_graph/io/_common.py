@@ -35,6 +35,16 @@ class ReadReport:
         (log.warning if self.skipped else log.info)(self.summary())
 
 
+def require(module: str, fmt: str):
+    """Import an optional parser package, or say how to install it."""
+    import importlib
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        from ..errors import ConfigError
+        raise ConfigError(f"format {fmt} needs the {module} package: pip install 'skinav_graph[readers]'") from None
+
+
 def read_bytes(path: str | Path) -> bytes:
     """Whole file content; missing, unreadable or empty files raise :class:`InputFileError`."""
     p = Path(path)

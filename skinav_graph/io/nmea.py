@@ -51,7 +51,7 @@ from ..data import GnssFixes
 from ..errors import DataError, InputFileError
 from ..settings import setting
 from . import timesys
-from ._common import ReadReport, check_increasing, read_lines
+from ._common import ReadReport, check_increasing, read_lines, require
 
 KNOT_MPS = 1852.0 / 3600.0
 TALKERS = ("GP", "GN", "GL", "GA", "BD", "GB", "GQ", "QZ")
@@ -178,8 +178,7 @@ def _parse_date(path, line: int, msg) -> _dt.date | None:
 
 def load_nmea(path: str | Path, options: NmeaOptions | None = None) -> tuple[GnssFixes, ReadReport]:
     """Read an NMEA log; returns the fixes and a report of what was skipped."""
-    import pynmea2
-
+    pynmea2 = require("pynmea2", "nmea")
     opt = options or NmeaOptions()
     path = Path(path)
     lines = read_lines(path, encoding="latin-1")

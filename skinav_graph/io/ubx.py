@@ -37,7 +37,7 @@ from ..data import QUALITY_DGPS, QUALITY_FIX, QUALITY_FLOAT, QUALITY_SINGLE, Gns
 from ..errors import DataError, InputFileError
 from ..settings import setting
 from . import timesys
-from ._common import ReadReport, read_bytes
+from ._common import ReadReport, read_bytes, require
 
 NAV_PVT_ID = 0x0107
 _MAX_ITOW_DISAGREEMENT_S = 0.01
@@ -61,8 +61,8 @@ def _checksum_ok(raw: bytes) -> bool:
 
 def load_ubx(path: str | Path, options: UbxOptions | None = None) -> tuple[GnssFixes, ReadReport]:
     """Read the NAV-PVT messages of a UBX log; returns the fixes and a report of what was skipped."""
-    from pyubx2 import UBX_PROTOCOL, VALNONE, UBXReader
-
+    pyubx2 = require("pyubx2", "ubx")
+    UBX_PROTOCOL, VALNONE, UBXReader = pyubx2.UBX_PROTOCOL, pyubx2.VALNONE, pyubx2.UBXReader
     opt = options or UbxOptions()
     path = Path(path)
     data = read_bytes(path)
