@@ -93,10 +93,6 @@ def _columns(traj: Trajectory, frame: LocalFrame, epoch_gpst_unix_s: float) -> l
     return cols
 
 
-def _fmt(values: np.ndarray, decimals: int) -> list[str]:
-    return [f"{x:.{decimals}f}" if math.isfinite(x) else "nan" for x in values.tolist()]
-
-
 def write_trajectory_csv(path: str | Path, traj: Trajectory, frame: LocalFrame, epoch_gpst_unix_s: float) -> Path:
     """Every sample: run and GPST time, UTC ISO time, lat/lon/h, E/N/U in the n frame, vN/vE/vD, speeds,
     roll/pitch/heading (deg, heading in [0, 360)) and, with a covariance, the 1-sigma columns."""
@@ -104,12 +100,13 @@ def write_trajectory_csv(path: str | Path, traj: Trajectory, frame: LocalFrame, 
     cols = _columns(traj, frame, epoch_gpst_unix_s)
     utc = timesys.iso_utc_from_gpst_unix(traj.t_s + epoch_gpst_unix_s, decimals=3)
     names = [cols[0][0], cols[1][0], "utc_iso"] + [c[0] for c in cols[2:]]
-    formatted = [_fmt(v, d) for _, v, d in cols]
-    formatted.insert(2, utc)
+    # One %-format per row (not per value): ~10x faster than formatting every number on its own.
+    fmt = ",".join([f"%.{cols[0][2]}f", f"%.{cols[1][2]}f", "%s"] + [f"%.{d}f" for _, _, d in cols[2:]])
+    values = [cols[0][1].tolist(), cols[1][1].tolist(), utc] + [np.asarray(v, float).tolist() for _, v, _ in cols[2:]]
     header = [f"# skinav_graph trajectory; n frame: NED at lat0_deg={frame.lat0_deg!r} lon0_deg={frame.lon0_deg!r} "
               f"h0_m={frame.h0_m!r} (WGS-84 ellipsoidal); run time 0 = GPST Unix {epoch_gpst_unix_s!r} s",
               ",".join(names)]
-    body = [",".join(row) for row in zip(*formatted)]
+    body = [fmt % row for row in zip(*values)]
     atomic_write_text(path, "\n".join(header + body) + "\n")
     return path
 

@@ -247,17 +247,12 @@ def iso_utc_from_gpst_unix(t_gpst_unix, decimals: int = 3) -> list[str] | str:
     secs, frac = np.divmod(ticks, scale)
     days, sod = np.divmod(secs, 86400)
     y, mo, d = _civil_from_days(days)
-    out = []
-    for i in range(len(g)):
-        s = int(sod[i])
-        hh, rem = divmod(s, 3600)
-        mm, ss = divmod(rem, 60)
-        if inside[i]:
-            ss += 1   # 23:59:59 + 1 → 23:59:60
-        text = f"{int(y[i]):04d}-{int(mo[i]):02d}-{int(d[i]):02d}T{hh:02d}:{mm:02d}:{ss:02d}"
-        if decimals:
-            text += f".{int(frac[i]):0{decimals}d}"
-        out.append(text + "Z")
+    hh, rem = np.divmod(sod, 3600)
+    mm, ss = np.divmod(rem, 60)
+    ss = ss + inside          # 23:59:59 + 1 → 23:59:60 inside a leap second
+    fmt = "%04d-%02d-%02dT%02d:%02d:%02d" + (f".%0{decimals}dZ" if decimals else "Z")
+    cols = [y, mo, d, hh, mm, ss] + ([frac] if decimals else [])
+    out = [fmt % row for row in zip(*(c.tolist() for c in cols))]
     return out if np.ndim(t_gpst_unix) else out[0]
 
 
