@@ -136,7 +136,6 @@ class CsvMagMapping(CsvLayout):
     Magnetometer samples are instantaneous: their stamps are used as they are.
     """
 
-    time: str = setting("gpst_unix_s", doc="time column: a name, or the 1-based column number as text ('1')")
     mag: tuple[str, ...] = setting(("mag_x_uT", "mag_y_uT", "mag_z_uT"), doc="magnetic field x, y, z columns")
     mag_unit: str = setting("uT", doc="unit of the mag columns", choices=("uT", "gauss", "nT", "au"))
     mag_au_norm_uT: float | None = setting(None, doc="field strength (µT) that 1 a.u. stands for (mag_unit au: "
@@ -345,6 +344,8 @@ def _times(tab: _Table, layout: CsvLayout, what: str) -> np.ndarray:
     """Absolute time stamps (GPST Unix s) of the table's rows, checked for order."""
     ti = tab.index(layout.time, "time")
     raw = tab.numbers([ti], [layout.time])[:, 0]
+    if layout.check_units:
+        _check_time_unit(tab, layout, raw, what)
     if layout.time_unit == "sample_time_fine":
         ticks = raw.copy()
         wraps = np.diff(ticks) < -_STF_WRAP / 2      # counter wrapped around 2**32
@@ -362,8 +363,6 @@ def _times(tab: _Table, layout: CsvLayout, what: str) -> np.ndarray:
             raise InputFileError(tab.path, f"time column {layout.time!r} ({layout.time_unit}, "
                                            f"{layout.time_system}): {err}") from None
     t = t + layout.time_offset_s
-    if layout.check_units:
-        _check_time_unit(tab, layout, raw, what)
     absolute = layout.time_unit != "sample_time_fine" or bool(layout.utc_columns)
     if absolute and t[0] < timesys.GPS_EPOCH_UNIX_S:
         raise InputFileError(tab.path, f"time column {layout.time!r}: first stamp {t[0]!r} s is before 1980 as "
