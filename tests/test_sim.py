@@ -12,15 +12,14 @@ from skinav_graph.data import Gates
 from skinav_graph.earth import LocalFrame
 from skinav_graph.errors import ConfigError
 from skinav_graph.rotations import R_from_euler, exp_so3, log_so3
-from skinav_graph.sensors import GNSS_PROFILES, IMU_PROFILES, gnss_model, imu_model
+from skinav_graph.sensors import GNSS_PROFILES, IMU_PROFILES, gauss_markov_discrete, gnss_model, imu_model
 from skinav_graph.settings import from_mapping
 from skinav_graph.sim import SCENARIOS, SimulationSettings, build_truth, simulate
 from skinav_graph.sim.course import smooth_step
 from skinav_graph.sim.gnss import antenna_pos_vel_n, synthesize_gnss
 from skinav_graph.sim.imu import add_imu_errors, band_limited_noise, gauss_markov
-from skinav_graph.sim.simulate import _rng_factory
+from skinav_graph.sim.simulate import random_streams
 from skinav_graph.sim.truth import TruthTrajectory, imu_increments, rates_from_increments
-from skinav_graph.sensors import gauss_markov_discrete
 
 EXACT = SimulationSettings(sensor_errors=False)
 
@@ -373,7 +372,7 @@ def test_error_sources_draws_have_their_sigmas():
     model = imu_model(IMU_PROFILES["mti_class"])
     scale, turn_on = [], []
     for seed in range(300):
-        e = add_imu_errors(model, np.zeros((4, 3)), np.zeros((4, 3)), np.zeros(4), _rng_factory(seed))
+        e = add_imu_errors(model, np.zeros((4, 3)), np.zeros((4, 3)), np.zeros(4), random_streams(seed))
         scale.append(e["gyro"]["scale_factor"])
         turn_on.append(e["accel"]["turn_on_bias"])
     np.testing.assert_allclose(np.std(scale, axis=0), model.gyro_scale_factor_sigma, rtol=0.15)
@@ -398,7 +397,7 @@ def test_gnss_errors_match_the_model_on_a_long_static_run():
     t = np.linspace(0.0, 40_000.0, 11)
     truth = TruthTrajectory(frame, t, np.zeros((11, 3)), np.tile([0.1, -0.2, 2.0], (11, 1)))
     model = dataclasses.replace(gnss_model(GNSS_PROFILES["l1_float"]), outlier_probability=0.02)
-    fixes, info = synthesize_gnss(model, truth, frame, np.array([-0.15, 0.0, -0.35]), 2, True, _rng_factory(9))
+    fixes, info = synthesize_gnss(model, truth, frame, np.array([-0.15, 0.0, -0.35]), 2, True, random_streams(9))
     pos_a, vel_a = antenna_pos_vel_n(truth, fixes.t_s, np.array([-0.15, 0.0, -0.35]))
     err = fixes.pos_n(frame) - pos_a
     out = np.zeros(len(err), bool)
@@ -470,3 +469,15 @@ def test_rate_overrides_and_profile_quality():
     np.testing.assert_allclose(np.diff(run.mag.t_s), 0.02, atol=1e-12)
     assert np.all(run.gnss.quality == 1)
     assert run.metadata["gnss_profile"] == "rtk_fix"
+
+
+@pytest.mark.parametrize("speed_scale, slope_deg", [(0.6, 8.0), (1.3, 35.0)])
+def test_shape_knobs_at_their_limits_still_give_a_flyable_downhill(speed_scale, slope_deg):
+    s = dataclasses.replace(EXACT, static_duration_s=60.0, speed_scale=speed_scale, slope_deg=slope_deg)
+    run = simulate("downhill", seed=1, settings=s)
+    j = run.metadata["truth"]["jump"]
+    assert j["takeoff_speed_mps"] == pytest.approx(33.0 * speed_scale)
+    assert j["flight_s"] > 0.5 and j["flight_specific_force_max_mps2"] < 0.05
+    assert run.metadata["truth"]["speed_max_mps"] > 20.0 * speed_scale
+    dp = run.reference.pos_n[-1] - run.reference.pos_n[0]
+    assert dp[2] > 0.0                                        # downhill all the same

@@ -29,10 +29,19 @@ Attitude (body = backpack unit, forward-right-down)
 
 Jump (downhill)
     The skier is in a straight, constant-speed window. A convex crest in the slope profile is placed where the
-    terrain's curvature exceeds what gravity can hold at that speed (D'' = g/v_h²), which is the take-off
-    point; from there the IMU follows the ballistic parabola D = D₀ + Ḋ₀τ' + ½gτ'² (specific force ≈ 0) until
-    it meets the steeper landing slope. Take-off and landing are C∞ blends between terrain and parabola; the
-    landing blend (``jump_landing_s``) absorbs the vertical velocity mismatch as a short, smooth high-g pulse.
+    terrain's curvature reaches what gravity can hold at that speed (D'' = g/v_h²): the take-off point. From
+    there the IMU follows the ballistic parabola D = D₀ + Ḋ₀τ' + ½gτ'² (specific force ≈ 0, only Coriolis and
+    the normal-gravity change remain) until it meets the steeper landing slope. Take-off and landing fade the
+    depth rate relative to the snow with C∞ steps (see :func:`_fly`): the take-off is gentle, the landing a
+    single smooth high-g pulse whose length is ``jump_landing_s``.
+
+Scenarios (defaults)
+    giant_slalom  61 s of motion on a 22° slope (5° start area, 8° finish), 3-D speed 15.4–17.8 m/s, a turn
+                  every 1.53–1.67 s, gates ~26 m apart alternating sides (32 gates), roll −51…+55°, pitch
+                  −58…−32°, body rates up to ~185 °/s, |f| up to ~18 m/s².
+    downhill      77 s of motion, slope 6–26° with terrain rolls, speeds 30–37.6 m/s after the start, long turns
+                  (4.3–5.3 s), a 41 m / 1.25 s jump (|f| < 0.01 m/s² in flight, ~31 m/s² landing peak),
+                  roll −37…+43°, pitch −64…−42°.
 """
 from __future__ import annotations
 
@@ -118,9 +127,10 @@ class JumpPlan:
     takeoff_s: float            # τ of take-off (the straight, constant-speed window is built around it)
     approach_deg: float         # slope of the flat approach before the crest
     crest_deg: float            # slope right after the crest
-    crest_length_m: float       # tanh width of the crest
+    crest_sharpness: float      # Δtan·v²/(2 L g) of the crest (> 1: gravity cannot hold the skier on it)
     landing_deg: float          # steeper landing slope further down
     landing_at_m: float         # distance after the crest where the landing slope is reached
+    design_speed_mps: float = 33.0   # horizontal distances of the jump scale with (v_takeoff / this)²
     takeoff_blend_s: float = 0.2
     window_before_s: float = 3.0
     window_after_s: float = 5.0
@@ -221,11 +231,12 @@ def _fly(j: JumpPlan, terrain: Terrain, t: np.ndarray, D: np.ndarray, k_to: int,
 
     # Landing.
     t_max = t_to + j.window_after_s
-    probe = np.linspace(t_to + 0.2, t_max, 4000)
+    t_min = t_to + 0.5 * d1 + 0.5 * landing_s          # the landing fade must not start before take-off ends
+    probe = np.linspace(t_min, t_max, 4000)
     inside = e_F(probe) >= 0.0
-    if not inside.any():
-        raise ConfigError("the downhill jump does not land inside its straight window; lower speed_scale",
-                          key_path="jump")
+    if inside[0] or not inside.any():
+        raise ConfigError("the downhill jump would be too short or too long to fly at these settings "
+                          "(speed_scale, jump_landing_s)", key_path="jump")
     i = int(np.argmax(inside))
     t_touch = brentq(e_F, probe[i - 1], probe[i], xtol=1e-13)
     rest = lambda t_a: float(e_F(t_a)) + fade_total(t_a, landing_s, False)
@@ -249,7 +260,7 @@ def _fly(j: JumpPlan, terrain: Terrain, t: np.ndarray, D: np.ndarray, k_to: int,
     sink = float(e_P_rate(t_a2))
     return D, dict(takeoff_s=t_to, landing_s=float(t_a2), flight_s=float(t_a2 - t_to),
                    landing_end_s=float(t_b), takeoff_speed_mps=v, landing_sink_rate_mps=sink,
-                   landing_impact_mps2=2.0 * sink / landing_s, length_m=float(v * (t_a2 - t_to)))
+                   length_m=float(v * (t_a2 - t_to)))
 
 
 def design_course(plan: CoursePlan, t: np.ndarray, static_s: float, fall_line_heading_deg: float,
@@ -310,17 +321,17 @@ def design_course(plan: CoursePlan, t: np.ndarray, static_s: float, fall_line_he
         j = plan.jump
         k_to = int(np.searchsorted(tau, j.takeoff_s))
         v_to = float(v[k_to])
-        t_app, t_crest, t_land = (float(np.tan(slope_scale * a * DEG))
-                                  for a in (j.approach_deg, j.crest_deg, j.landing_deg))
-        L = j.crest_length_m
-        ratio = (t_crest - t_app) * v_to**2 / (2.0 * L * G_MPS2)
-        if ratio <= 1.0:
-            raise ConfigError("the downhill jump crest is too gentle for the speed at take-off; raise "
-                              "speed_scale or slope_deg", key_path="jump")
-        # Crest centre placed so that the terrain curvature D'' = Δtan/(2L)·sech² reaches g/v² (what gravity
-        # can hold at that speed) exactly at the take-off point.
+        # The jump is a built feature: its angles do not follow slope_deg, and its lengths scale with v² so
+        # that flight time and landing sink rate scale with v (the same jump, flown faster or slower).
+        t_app, t_crest, t_land = (float(np.tan(a * DEG)) for a in (j.approach_deg, j.crest_deg, j.landing_deg))
+        k_len = (v_to / j.design_speed_mps) ** 2
+        # Crest width L from its sharpness at the take-off speed, and centre placed so that the terrain
+        # curvature D'' = Δtan/(2L)·sech² reaches g/v² (what gravity can hold) exactly at the take-off point.
+        ratio = j.crest_sharpness
+        L = (t_crest - t_app) * v_to**2 / (2.0 * ratio * G_MPS2)
         u_c = float(u[k_to]) + L * float(np.arccosh(np.sqrt(ratio)))
-        targets += [(u_c - 40.0, t_app, 8.0), (u_c, t_crest, L), (u_c + j.landing_at_m, t_land, 6.0)]
+        targets += [(u_c - 40.0 * k_len, t_app, 8.0 * k_len), (u_c, t_crest, L),
+                    (u_c + j.landing_at_m * k_len, t_land, 6.0 * k_len)]
     targets.sort(key=lambda x: x[0])
     steps, prev = [], tan0
     for ua, ta_, L in targets:
@@ -397,7 +408,7 @@ DOWNHILL = CoursePlan(
                    (47.0, 19.0, 40.0), (58.0, 15.0, 40.0), (69.0, 7.0, 30.0)),
     bumps=((16.0, 0.0, 1.2, 20.0, 50.0), (28.0, 5.0, 1.0, 18.0, 50.0), (52.0, -4.0, 1.4, 22.0, 50.0),
            (62.0, 0.0, 0.8, 16.0, 50.0)),
-    jump=JumpPlan(takeoff_s=38.0, approach_deg=7.0, crest_deg=15.0, crest_length_m=5.0, landing_deg=24.0,
+    jump=JumpPlan(takeoff_s=38.0, approach_deg=7.0, crest_deg=15.0, crest_sharpness=1.6, landing_deg=24.0,
                   landing_at_m=14.0),
 )
 DOWNHILL_NOMINAL_SLOPE_DEG = 18.0

@@ -7,7 +7,8 @@ Epochs at t_k = k / rate on the run clock. The antenna sits at ``lever_arm_b_m``
 Position error per n axis = Gauss–Markov (pos_sigma_h/h/v, pos_tau_s; exact discrete recursion) + white
 (pos_white_h/h/v) + with probability ``outlier_probability`` per epoch an outlier N(0, outlier_sigma_m) on all
 three axes. Velocity error: white N(0, vel_sigma_h/h/v). Reported sigmas are the model's
-(:meth:`GnssErrorModel.reported_sigma_pos_n`, ``reported_sigma_vel_n``), whatever the errors drawn.
+(:meth:`GnssErrorModel.reported_sigma_pos_n`, ``reported_sigma_vel_n``), whatever the errors drawn; with
+sensor errors off the fixes are the exact antenna positions and velocities with those same sigmas.
 """
 from __future__ import annotations
 

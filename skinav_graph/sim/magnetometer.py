@@ -18,6 +18,9 @@ Calibration: ``soft_iron = (I + E)⁻¹ (I + δS)`` and ``hard_iron = h_hard + �
 per axis and δS_ij ~ N(0, 0.1 σ_r / |h_n|): after ``MagCalibration.apply`` the residual bias is
 δS·h − S·δh + S·r(t), of order σ_r = residual_bias_sigma_uT (a near-constant part from the calibration and a
 slow drift, together the Gauss–Markov d_m of the paper's Eq. 3 that the solvers model).
+
+With sensor errors off the samples are exactly R_body_imuᵀ R_nbᵀ h_n (no anomalies either) and the
+calibration is the identity.
 """
 from __future__ import annotations
 

@@ -21,7 +21,7 @@ import numpy as np
 from ..data import ImuSamples, Run, Trajectory
 from ..earth import LocalFrame, reference_field_n_uT
 from ..errors import ConfigError
-from ..rotations import R_from_euler, euler_from_R, quat_wxyz_from_R
+from ..rotations import R_from_euler, quat_wxyz_from_R
 from ..sensors import GNSS_PROFILES, IMU_PROFILES, MAG_PROFILES, gnss_model, imu_model, mag_model
 from ..settings import from_mapping, setting, to_mapping
 from .course import PLANS, CourseDesign, design_course
@@ -88,14 +88,17 @@ class SimulationSettings:
     fall_line_heading_deg: float = setting(160.0, doc="heading of the fall line", unit="deg", range=(-360.0, 360.0))
     speed_scale: float = setting(1.0, doc="scales every speed of the scenario", range=(0.6, 1.3))
     turn_period_s: float | None = setting(None, doc="mean time between turns; null = the scenario's (GS 1.6 s, "
-                                                    "downhill 4.8 s)", unit="s", range=(1.0, 10.0))
+                                                    "downhill 4.8 s). The heading swing stays, so lean and "
+                                                    "body rates grow as turns get shorter", unit="s",
+                                          range=(1.2, 8.0))
     terrain_bump_scale: float = setting(1.0, doc="scales the heights of the terrain rolls (0 = none)",
                                         range=(0.0, 3.0))
     jump_landing_s: float = setting(0.4, doc="downhill: duration of the landing impact pulse (shorter = harder)",
                                     unit="s", range=(0.1, 1.0))
 
 
-def _rng_factory(seed: int):
+def random_streams(seed: int):
+    """``rng(name)``: a fresh generator for one error source of :data:`STREAMS`, independent of the others."""
     def rng(name: str) -> np.random.Generator:
         return np.random.default_rng(np.random.SeedSequence([seed, STREAMS[name]]))
     return rng
@@ -152,7 +155,7 @@ def _floats(x):
     return x
 
 
-def _truth_summary(design, truth: TruthTrajectory, t_imu: np.ndarray, ref: Trajectory) -> dict:
+def _truth_summary(design, t_imu: np.ndarray, ref: Trajectory, f_b: np.ndarray, w_b: np.ndarray) -> dict:
     ms, me = design.info["motion_start_s"], design.info["motion_end_s"]
     stop = design.info["stop_start_s"]
     course = (t_imu >= ms + 10.0) & (t_imu <= stop)
@@ -170,9 +173,17 @@ def _truth_summary(design, truth: TruthTrajectory, t_imu: np.ndarray, ref: Traje
         gate_count=len(gates), gate_spacing_median_m=float(np.median(spacing)) if len(spacing) else None,
         turn_period_median_s=float(np.median(np.diff(design.gate_times_s))) if len(gates) > 1 else None,
         gate_times_s=design.gate_times_s,
+        specific_force_max_mps2=float(np.linalg.norm(f_b, axis=1).max()),
+        angular_rate_max_dps=float(np.degrees(np.linalg.norm(w_b, axis=1)).max()),
     )
     if design.info.get("jump"):
-        out["jump"] = dict(design.info["jump"])
+        j = dict(design.info["jump"])
+        f = np.linalg.norm(f_b, axis=1)
+        flight = (t_imu > j["takeoff_s"] + 0.1) & (t_imu < j["landing_s"])
+        landing = (t_imu >= j["landing_s"]) & (t_imu <= j["landing_end_s"])
+        j.update(flight_specific_force_max_mps2=float(f[flight].max()) if flight.any() else None,
+                 landing_specific_force_peak_mps2=float(f[landing].max()) if landing.any() else None)
+        out["jump"] = j
     return _floats(out)
 
 
@@ -200,7 +211,7 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
     """Simulate one ski run. Raises ConfigError for an unknown scenario, a bad seed or bad settings."""
     settings, date = _check_inputs(scenario, seed, SimulationSettings() if settings is None else settings)
     seed = int(seed)
-    rng = _rng_factory(seed)
+    rng = random_streams(seed)
     frame = LocalFrame(settings.origin.lat_deg, settings.origin.lon_deg, settings.origin.height_m)
 
     imu_m = imu_model(IMU_PROFILES[settings.imu_profile])
@@ -259,7 +270,7 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
                                                          "disturbance_amplitudes_uT")}
 
     # GNSS.
-    gnss, ginfo = synthesize_gnss(gnss_m, truth, frame, np.asarray(settings.lever_arm_b_m), 
+    gnss, ginfo = synthesize_gnss(gnss_m, truth, frame, np.asarray(settings.lever_arm_b_m),
                                   GNSS_QUALITY.get(settings.gnss_profile, 2), settings.sensor_errors, rng)
     if settings.sensor_errors:
         sensor_truth["gnss"] = dict(outlier_epochs=ginfo["outlier_epochs"])
@@ -270,7 +281,7 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
         sensor_errors=settings.sensor_errors, gnss_outliers=settings.gnss_outliers,
         with_magnetometer=settings.with_magnetometer, settings=to_mapping(settings),
         reference_field_n_uT=_floats(field_n),
-        truth=_truth_summary(design, truth, t_imu, reference), sensor_truth=_floats(sensor_truth),
+        truth=_truth_summary(design, t_imu, reference, f_b, w_b), sensor_truth=_floats(sensor_truth),
     )
     return Run(name=f"{scenario}_seed{seed}", frame=frame, imu=imu, gnss=gnss, imu_model=imu_m, gnss_model=gnss_m,
                mag=mag, mag_model=mag_m, mag_calibration=mag_cal, lever_arm_b_m=np.asarray(settings.lever_arm_b_m),
@@ -278,4 +289,5 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
                motion_start_s=float(settings.static_duration_s), date=date, metadata=metadata)
 
 
-__all__ = ["simulate", "build_truth", "SimulationSettings", "OriginSettings", "SCENARIOS", "STREAMS"]
+__all__ = ["simulate", "build_truth", "random_streams", "SimulationSettings", "OriginSettings", "SCENARIOS",
+           "STREAMS"]
