@@ -56,7 +56,8 @@ def test_scenarios_and_run_fields(gs):
     assert gs.name == "giant_slalom_seed1"
     assert gs.date == dt.date(2026, 2, 15)
     assert gs.frame == LocalFrame(46.30, 7.48, 2200.0)
-    assert gs.motion_start_s == 150.0
+    assert gs.motion_start_s == 150.0 and gs.motion_end_s == 211.0
+    assert gs.epoch_gpst_unix_s == (dt.datetime(2026, 2, 15, 10) - dt.datetime(1970, 1, 1)).total_seconds()
     np.testing.assert_array_equal(gs.lever_arm_b_m, [-0.15, 0.0, -0.35])
     np.testing.assert_array_equal(gs.R_body_imu, np.eye(3))
     assert isinstance(gs.gates, Gates) and len(gs.gates) > 20
@@ -64,6 +65,8 @@ def test_scenarios_and_run_fields(gs):
     md = gs.metadata
     for key in ("scenario", "seed", "imu_profile", "mag_profile", "gnss_profile", "sensor_errors", "truth"):
         assert key in md
+    assert md["simulated"] is True
+    assert md["profiles"] == {"imu": "mti_class", "mag": "mti_mag", "gnss": "l1_float"}
     assert (md["scenario"], md["seed"], md["imu_profile"], md["gnss_profile"]) == \
         ("giant_slalom", 1, "mti_class", "l1_float")
     yaml.safe_dump(md)            # plain data: the lead writes it into run.yaml
@@ -94,6 +97,7 @@ def test_bad_seed(seed):
     (dict(static_duration_s=10.0), "static_duration_s"),
     (dict(imu_profile="mti_klass"), "imu_profile"),
     (dict(date="2026-13-01"), "date"),
+    (dict(start_time_gpst="25:00"), "start_time_gpst"),
     (dict(speed_scale=5.0), "speed_scale"),
 ])
 def test_bad_settings_raise_config_error_with_key(changes, key):

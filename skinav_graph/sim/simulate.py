@@ -61,6 +61,7 @@ class SimulationSettings:
 
     origin: OriginSettings = setting(default_factory=OriginSettings, doc="run origin = n-frame origin")
     date: str = setting("2026-02-15", doc="date of the run, ISO YYYY-MM-DD (magnetic reference field)")
+    start_time_gpst: str = setting("10:00:00", doc="GPS time of day of run time 0, HH:MM:SS (sets epoch_gpst_unix_s)")
     static_duration_s: float = setting(150.0, doc="standing still before the start (alignment)", unit="s",
                                        range=(60.0, 300.0))
     end_static_s: float = setting(10.0, doc="standing still after the stop", unit="s", range=(2.0, 120.0))
@@ -83,7 +84,8 @@ class SimulationSettings:
                                               range=(0.0, 0.5))
     with_magnetometer: bool = setting(True, doc="simulate the magnetometer")
     slope_deg: float | None = setting(None, doc="main slope of the course; null = the scenario's (GS 22°, "
-                                                "downhill 18° mean; every slope of the profile scales with it)",
+                                                "downhill 18° mean; every slope of the profile scales with it, "
+                                                "the jump stays)",
                                       unit="deg", range=(8.0, 35.0))
     fall_line_heading_deg: float = setting(160.0, doc="heading of the fall line", unit="deg", range=(-360.0, 360.0))
     speed_scale: float = setting(1.0, doc="scales every speed of the scenario", range=(0.6, 1.3))
@@ -104,7 +106,7 @@ def random_streams(seed: int):
     return rng
 
 
-def _check_inputs(scenario, seed, settings) -> tuple[SimulationSettings, _dt.date]:
+def _check_inputs(scenario, seed, settings) -> tuple[SimulationSettings, _dt.date, float]:
     if scenario not in PLANS:
         close = difflib.get_close_matches(str(scenario), SCENARIOS, n=1, cutoff=0.0)
         raise ConfigError(f"unknown scenario {scenario!r}; did you mean '{close[0]}'? "
@@ -119,7 +121,14 @@ def _check_inputs(scenario, seed, settings) -> tuple[SimulationSettings, _dt.dat
         date = _dt.date.fromisoformat(settings.date)
     except ValueError:
         raise ConfigError(f"expected an ISO date YYYY-MM-DD, got {settings.date!r}", key_path="date") from None
-    return settings, date
+    try:
+        tod = _dt.time.fromisoformat(settings.start_time_gpst)
+    except ValueError:
+        raise ConfigError(f"expected a time of day HH:MM:SS, got {settings.start_time_gpst!r}",
+                          key_path="start_time_gpst") from None
+    # Seconds since 1970 on the GPS scale: the GPS calendar reading, without leap seconds.
+    epoch = (_dt.datetime.combine(date, tod.replace(tzinfo=None)) - _dt.datetime(1970, 1, 1)).total_seconds()
+    return settings, date, epoch
 
 
 def _plan_for(scenario: str, settings: SimulationSettings):
@@ -200,7 +209,7 @@ def _truth(scenario: str, settings: SimulationSettings, frame: LocalFrame, imu_r
 def build_truth(scenario: str, settings: SimulationSettings | None = None) -> tuple[TruthTrajectory, CourseDesign]:
     """The smooth truth and course design that :func:`simulate` uses (same scenario and settings), for
     evaluating the truth at arbitrary times."""
-    settings, _ = _check_inputs(scenario, 0, SimulationSettings() if settings is None else settings)
+    settings, _, _ = _check_inputs(scenario, 0, SimulationSettings() if settings is None else settings)
     frame = LocalFrame(settings.origin.lat_deg, settings.origin.lon_deg, settings.origin.height_m)
     rate = settings.imu_rate_hz or imu_model(IMU_PROFILES[settings.imu_profile]).rate_hz
     _, truth, design, _ = _truth(scenario, settings, frame, rate)
@@ -209,7 +218,7 @@ def build_truth(scenario: str, settings: SimulationSettings | None = None) -> tu
 
 def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None = None) -> Run:
     """Simulate one ski run. Raises ConfigError for an unknown scenario, a bad seed or bad settings."""
-    settings, date = _check_inputs(scenario, seed, SimulationSettings() if settings is None else settings)
+    settings, date, epoch = _check_inputs(scenario, seed, SimulationSettings() if settings is None else settings)
     seed = int(seed)
     rng = random_streams(seed)
     frame = LocalFrame(settings.origin.lat_deg, settings.origin.lon_deg, settings.origin.height_m)
@@ -276,7 +285,9 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
         sensor_truth["gnss"] = dict(outlier_epochs=ginfo["outlier_epochs"])
 
     metadata = dict(
-        simulator="skinav_graph.sim", scenario=scenario, seed=seed, imu_profile=settings.imu_profile,
+        simulated=True, simulator="skinav_graph.sim", scenario=scenario, seed=seed,
+        profiles=dict(imu=settings.imu_profile, mag=settings.mag_profile, gnss=settings.gnss_profile),
+        imu_profile=settings.imu_profile,
         mag_profile=settings.mag_profile if mag_m is not None else None, gnss_profile=settings.gnss_profile,
         sensor_errors=settings.sensor_errors, gnss_outliers=settings.gnss_outliers,
         with_magnetometer=settings.with_magnetometer, settings=to_mapping(settings),
@@ -286,7 +297,8 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
     return Run(name=f"{scenario}_seed{seed}", frame=frame, imu=imu, gnss=gnss, imu_model=imu_m, gnss_model=gnss_m,
                mag=mag, mag_model=mag_m, mag_calibration=mag_cal, lever_arm_b_m=np.asarray(settings.lever_arm_b_m),
                R_body_imu=R_body_imu, reference=reference, gates=design.gates,
-               motion_start_s=float(settings.static_duration_s), date=date, metadata=metadata)
+               motion_start_s=float(design.info["motion_start_s"]), motion_end_s=float(design.info["motion_end_s"]),
+               date=date, epoch_gpst_unix_s=epoch, metadata=metadata)
 
 
 __all__ = ["simulate", "build_truth", "random_streams", "SimulationSettings", "OriginSettings", "SCENARIOS",
