@@ -2,8 +2,9 @@
 
 The simulator's error-free IMU, integrated by :func:`skinav_graph.strapdown.integrate` from the true
 initial state over the *whole* run (static phase, push-off, turns or jump, stop: ~4 minutes), must follow the
-truth. Measured (100 Hz): giant slalom 0.13 mm / 2.6e-8 m/s / 3.5e-9°, downhill 0.29 mm / 1.3e-7 m/s /
-1.0e-8° (maximum errors over the run; the position error is the strapdown's trapezoid, dt²/12·Δa).
+truth. Measured (maximum errors over the run; the position error is the strapdown's own trapezoid, dt²/12·Δa):
+giant slalom 100 Hz 0.13 mm / 2.6e-8 m/s / 3.5e-9°, downhill 100 Hz 0.17 mm / 1.3e-7 m/s / 1.0e-8°,
+downhill 200 Hz with a mounting rotation 0.04 mm / 6.9e-8 m/s / 5.2e-9°.
 The asserted tolerances keep a margin of ~10×. A one-sample timing shift must break it.
 """
 from __future__ import annotations
