@@ -21,7 +21,7 @@ import numpy as np
 from ..data import ImuSamples, Run, Trajectory
 from ..earth import LocalFrame, reference_field_n_uT
 from ..errors import ConfigError
-from ..rotations import R_from_euler, euler_from_R, quat_wxyz_from_R
+from ..rotations import R_from_euler, quat_wxyz_from_R
 from ..sensors import GNSS_PROFILES, IMU_PROFILES, MAG_PROFILES, gnss_model, imu_model, mag_model
 from ..settings import from_mapping, setting, to_mapping
 from .course import PLANS, CourseDesign, design_course
@@ -61,6 +61,7 @@ class SimulationSettings:
 
     origin: OriginSettings = setting(default_factory=OriginSettings, doc="run origin = n-frame origin")
     date: str = setting("2026-02-15", doc="date of the run, ISO YYYY-MM-DD (magnetic reference field)")
+    start_time_gpst: str = setting("10:00:00", doc="GPS time of day of run time 0, HH:MM:SS (sets epoch_gpst_unix_s)")
     static_duration_s: float = setting(150.0, doc="standing still before the start (alignment)", unit="s",
                                        range=(60.0, 300.0))
     end_static_s: float = setting(10.0, doc="standing still after the stop", unit="s", range=(2.0, 120.0))
@@ -83,25 +84,29 @@ class SimulationSettings:
                                               range=(0.0, 0.5))
     with_magnetometer: bool = setting(True, doc="simulate the magnetometer")
     slope_deg: float | None = setting(None, doc="main slope of the course; null = the scenario's (GS 22°, "
-                                                "downhill 18° mean; every slope of the profile scales with it)",
+                                                "downhill 18° mean; every slope of the profile scales with it, "
+                                                "the jump stays)",
                                       unit="deg", range=(8.0, 35.0))
     fall_line_heading_deg: float = setting(160.0, doc="heading of the fall line", unit="deg", range=(-360.0, 360.0))
     speed_scale: float = setting(1.0, doc="scales every speed of the scenario", range=(0.6, 1.3))
     turn_period_s: float | None = setting(None, doc="mean time between turns; null = the scenario's (GS 1.6 s, "
-                                                    "downhill 4.8 s)", unit="s", range=(1.0, 10.0))
+                                                    "downhill 4.8 s). The heading swing stays, so lean and "
+                                                    "body rates grow as turns get shorter", unit="s",
+                                          range=(1.2, 8.0))
     terrain_bump_scale: float = setting(1.0, doc="scales the heights of the terrain rolls (0 = none)",
                                         range=(0.0, 3.0))
     jump_landing_s: float = setting(0.4, doc="downhill: duration of the landing impact pulse (shorter = harder)",
                                     unit="s", range=(0.1, 1.0))
 
 
-def _rng_factory(seed: int):
+def random_streams(seed: int):
+    """``rng(name)``: a fresh generator for one error source of :data:`STREAMS`, independent of the others."""
     def rng(name: str) -> np.random.Generator:
         return np.random.default_rng(np.random.SeedSequence([seed, STREAMS[name]]))
     return rng
 
 
-def _check_inputs(scenario, seed, settings) -> tuple[SimulationSettings, _dt.date]:
+def _check_inputs(scenario, seed, settings) -> tuple[SimulationSettings, _dt.date, float]:
     if scenario not in PLANS:
         close = difflib.get_close_matches(str(scenario), SCENARIOS, n=1, cutoff=0.0)
         raise ConfigError(f"unknown scenario {scenario!r}; did you mean '{close[0]}'? "
@@ -116,7 +121,14 @@ def _check_inputs(scenario, seed, settings) -> tuple[SimulationSettings, _dt.dat
         date = _dt.date.fromisoformat(settings.date)
     except ValueError:
         raise ConfigError(f"expected an ISO date YYYY-MM-DD, got {settings.date!r}", key_path="date") from None
-    return settings, date
+    try:
+        tod = _dt.time.fromisoformat(settings.start_time_gpst)
+    except ValueError:
+        raise ConfigError(f"expected a time of day HH:MM:SS, got {settings.start_time_gpst!r}",
+                          key_path="start_time_gpst") from None
+    # Seconds since 1970 on the GPS scale: the GPS calendar reading, without leap seconds.
+    epoch = (_dt.datetime.combine(date, tod.replace(tzinfo=None)) - _dt.datetime(1970, 1, 1)).total_seconds()
+    return settings, date, epoch
 
 
 def _plan_for(scenario: str, settings: SimulationSettings):
@@ -152,7 +164,7 @@ def _floats(x):
     return x
 
 
-def _truth_summary(design, truth: TruthTrajectory, t_imu: np.ndarray, ref: Trajectory) -> dict:
+def _truth_summary(design, t_imu: np.ndarray, ref: Trajectory, f_b: np.ndarray, w_b: np.ndarray) -> dict:
     ms, me = design.info["motion_start_s"], design.info["motion_end_s"]
     stop = design.info["stop_start_s"]
     course = (t_imu >= ms + 10.0) & (t_imu <= stop)
@@ -170,9 +182,17 @@ def _truth_summary(design, truth: TruthTrajectory, t_imu: np.ndarray, ref: Traje
         gate_count=len(gates), gate_spacing_median_m=float(np.median(spacing)) if len(spacing) else None,
         turn_period_median_s=float(np.median(np.diff(design.gate_times_s))) if len(gates) > 1 else None,
         gate_times_s=design.gate_times_s,
+        specific_force_max_mps2=float(np.linalg.norm(f_b, axis=1).max()),
+        angular_rate_max_dps=float(np.degrees(np.linalg.norm(w_b, axis=1)).max()),
     )
     if design.info.get("jump"):
-        out["jump"] = dict(design.info["jump"])
+        j = dict(design.info["jump"])
+        f = np.linalg.norm(f_b, axis=1)
+        flight = (t_imu > j["takeoff_s"] + 0.1) & (t_imu < j["landing_s"])
+        landing = (t_imu >= j["landing_s"]) & (t_imu <= j["landing_end_s"])
+        j.update(flight_specific_force_max_mps2=float(f[flight].max()) if flight.any() else None,
+                 landing_specific_force_peak_mps2=float(f[landing].max()) if landing.any() else None)
+        out["jump"] = j
     return _floats(out)
 
 
@@ -189,7 +209,7 @@ def _truth(scenario: str, settings: SimulationSettings, frame: LocalFrame, imu_r
 def build_truth(scenario: str, settings: SimulationSettings | None = None) -> tuple[TruthTrajectory, CourseDesign]:
     """The smooth truth and course design that :func:`simulate` uses (same scenario and settings), for
     evaluating the truth at arbitrary times."""
-    settings, _ = _check_inputs(scenario, 0, SimulationSettings() if settings is None else settings)
+    settings, _, _ = _check_inputs(scenario, 0, SimulationSettings() if settings is None else settings)
     frame = LocalFrame(settings.origin.lat_deg, settings.origin.lon_deg, settings.origin.height_m)
     rate = settings.imu_rate_hz or imu_model(IMU_PROFILES[settings.imu_profile]).rate_hz
     _, truth, design, _ = _truth(scenario, settings, frame, rate)
@@ -198,9 +218,9 @@ def build_truth(scenario: str, settings: SimulationSettings | None = None) -> tu
 
 def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None = None) -> Run:
     """Simulate one ski run. Raises ConfigError for an unknown scenario, a bad seed or bad settings."""
-    settings, date = _check_inputs(scenario, seed, SimulationSettings() if settings is None else settings)
+    settings, date, epoch = _check_inputs(scenario, seed, SimulationSettings() if settings is None else settings)
     seed = int(seed)
-    rng = _rng_factory(seed)
+    rng = random_streams(seed)
     frame = LocalFrame(settings.origin.lat_deg, settings.origin.lon_deg, settings.origin.height_m)
 
     imu_m = imu_model(IMU_PROFILES[settings.imu_profile])
@@ -259,30 +279,27 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
                                                          "disturbance_amplitudes_uT")}
 
     # GNSS.
-    gnss, ginfo = synthesize_gnss(gnss_m, truth, frame, np.asarray(settings.lever_arm_b_m), 
+    gnss, ginfo = synthesize_gnss(gnss_m, truth, frame, np.asarray(settings.lever_arm_b_m),
                                   GNSS_QUALITY.get(settings.gnss_profile, 2), settings.sensor_errors, rng)
     if settings.sensor_errors:
         sensor_truth["gnss"] = dict(outlier_epochs=ginfo["outlier_epochs"])
 
     metadata = dict(
-        simulator="skinav_graph.sim", scenario=scenario, seed=seed, imu_profile=settings.imu_profile,
+        simulated=True, simulator="skinav_graph.sim", scenario=scenario, seed=seed,
+        profiles=dict(imu=settings.imu_profile, mag=settings.mag_profile, gnss=settings.gnss_profile),
+        imu_profile=settings.imu_profile,
         mag_profile=settings.mag_profile if mag_m is not None else None, gnss_profile=settings.gnss_profile,
         sensor_errors=settings.sensor_errors, gnss_outliers=settings.gnss_outliers,
         with_magnetometer=settings.with_magnetometer, settings=to_mapping(settings),
         reference_field_n_uT=_floats(field_n),
-        truth=_truth_summary(design, truth, t_imu, reference), sensor_truth=_floats(sensor_truth),
+        truth=_truth_summary(design, t_imu, reference, f_b, w_b), sensor_truth=_floats(sensor_truth),
     )
     return Run(name=f"{scenario}_seed{seed}", frame=frame, imu=imu, gnss=gnss, imu_model=imu_m, gnss_model=gnss_m,
                mag=mag, mag_model=mag_m, mag_calibration=mag_cal, lever_arm_b_m=np.asarray(settings.lever_arm_b_m),
                R_body_imu=R_body_imu, reference=reference, gates=design.gates,
-               motion_start_s=float(settings.static_duration_s), motion_end_s=float(design.info["motion_end_s"]),
-               date=date, epoch_gpst_unix_s=_epoch_gpst_unix_s(date), metadata=metadata)
+               motion_start_s=float(design.info["motion_start_s"]), motion_end_s=float(design.info["motion_end_s"]),
+               date=date, epoch_gpst_unix_s=epoch, metadata=metadata)
 
 
-def _epoch_gpst_unix_s(date) -> float:
-    """Simulated runs start at 10:00 GPS time on their date (an absolute epoch for exports and time stamps)."""
-    import datetime as _dt
-    return (_dt.datetime(date.year, date.month, date.day, 10) - _dt.datetime(1970, 1, 1)).total_seconds()
-
-
-__all__ = ["simulate", "build_truth", "SimulationSettings", "OriginSettings", "SCENARIOS", "STREAMS"]
+__all__ = ["simulate", "build_truth", "random_streams", "SimulationSettings", "OriginSettings", "SCENARIOS",
+           "STREAMS"]
