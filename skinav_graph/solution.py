@@ -14,6 +14,10 @@ from .errors import DataError
 
 # Measurement kinds that solvers report innovations for.
 INNOVATION_KINDS = ("gnss_pos", "gnss_vel", "mag", "zupt")
+# Component names and units of each kind (GNSS and ZUPT in n = N, E, D; the magnetometer in the body frame).
+INNOVATION_AXES = {"gnss_pos": ("n", "e", "d"), "gnss_vel": ("n", "e", "d"), "mag": ("x", "y", "z"),
+                   "zupt": ("n", "e", "d")}
+INNOVATION_UNITS = {"gnss_pos": "m", "gnss_vel": "m/s", "mag": "uT", "zupt": "m/s"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,4 +84,4 @@ class SolverOutput:
         return None
 
 
-__all__ = ["Innovations", "SolverOutput", "INNOVATION_KINDS", "_times"]
+__all__ = ["Innovations", "SolverOutput", "INNOVATION_KINDS", "INNOVATION_AXES", "INNOVATION_UNITS", "_times"]

@@ -1,0 +1,534 @@
+"""Offline Rerun recording (.rrd) of a solved run: paths, moving body, uncertainty, GNSS, gates, time series.
+
+Edge module: it writes one file and needs no viewer. Bulk data goes in by columns (``send_columns``); the only
+per-row logging is for static objects. Everything is on one timeline ``t`` (run time in seconds, a duration).
+
+Display frame: **E, N, Up** (x = East, y = North, z = Up), declared on ``world`` with
+``ViewCoordinates.RIGHT_HAND_Z_UP``. The n-frame NED arrays are converted here, once; the body axes keep
+their forward-right-down meaning (the body quaternion is that of R_wb = C_enu_ned · R_nb, a proper rotation).
+Positions are local n-frame coordinates (Rerun stores float32).
+
+Entity layout (``<traj>`` is ``reference`` or a solution name such as ``ekf_rts``; ``<solver>`` a solver name)::
+
+    world                                   ViewCoordinates RIGHT_HAND_Z_UP (static)
+    world/<traj>/path                       LineStrips3D, the whole path (static)
+    world/<traj>/body                       Transform3D (translation + quaternion) at the trajectory's own rate
+    world/<traj>/body/axes                  Arrows3D x forward (red), y right (green), z down (blue) (static)
+    world/<traj>/body/unit                  Boxes3D, the unit (static)
+    world/<followed>/anchor                 Transform3D, translation only: origin of the "following" 3D view
+    world/<solution>/uncertainty            Ellipsoids3D, 3σ position ellipsoid moving with the body (10 Hz)
+    world/<solution>/uncertainty_band       Ellipsoids3D, 3σ ellipsoids every 1 s along the path (static)
+    world/gnss/used                         Points3D, fixes every solver accepted (static)
+    world/gnss/rejected/<solver>            Points3D, fixes that solver's gate rejected (static)
+    world/gnss/withheld                     Points3D, fixes withheld inside outage windows (static)
+    world/gates, world/gates/poles          Points3D with labels and LineStrips3D poles (static)
+    map/<traj>, map/gnss/...                GeoLineStrings / GeoPoints (WGS-84) for the map view (static)
+    ts/speed/<traj>                         Scalars, speed |v| in m/s
+    ts/attitude/{roll,pitch,heading}/<traj> Scalars, degrees
+    ts/bias/{accel,gyro}_{x,y,z}/<traj>     Scalars, m/s² and deg/s; solutions add ±3σ
+    ts/errors/<key>/<solution>              Scalars, solution − reference (e n h m, ve vn vd m/s, roll pitch
+                                            heading deg) with ±3σ from the solution's covariance where known
+    ts/innovations/<kind>/<axis>/<solver>   Scalars, residual with ±3σ; ``<solver>_rejected`` SeriesPoints
+    events/gnss_outage                      Scalars, 1 inside an outage window, 0 outside (step)
+    events/log                              TextLog: motion start/end, outage start/end
+    summary/metrics                         TextDocument (Markdown): run facts and metrics tables (static)
+
+Time series are decimated to ``series_rate_hz`` (default 20 Hz); the body poses stay at the full rate.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import uuid
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from ..data import Run, Trajectory
+from ..errors import DataError
+from ..rotations import euler_from_R, wrap_angle
+from ..solution import INNOVATION_AXES, INNOVATION_UNITS, SolverOutput
+
+TIMELINE = "t"
+N_SIGMA = 3.0                 # every band is ±3σ: the truth (or a residual) should stay inside
+ERROR_KEYS = ("e", "n", "h", "ve", "vn", "vd", "roll", "pitch", "heading")
+ERROR_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s", "deg", "deg", "deg")
+
+# NED -> ENU (a proper rotation: 180° about (1, 1, 0)/√2).
+C_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+_REFERENCE_COLOR = (225, 225, 225)
+_NAMED_COLORS = {"ekf_forward": (255, 170, 0), "ekf_rts": (240, 80, 40), "graph_batch": (60, 140, 255),
+                 "graph_isam2": (0, 200, 190), "graph_fixed_lag": (170, 100, 255)}
+_PALETTE = ((120, 220, 60), (255, 110, 200), (150, 150, 255), (200, 170, 90), (90, 200, 255))
+_AXIS_COLORS = ((230, 50, 50), (50, 200, 50), (60, 110, 255))
+_GNSS_COLORS = {"used": (40, 210, 80), "rejected": (255, 30, 30), "withheld": (255, 210, 0)}
+_GATE_COLORS = ((220, 30, 30), (30, 70, 230))   # gates alternate red / blue as on a slalom course
+_POLE_HEIGHT_M = 1.8
+_FOLLOW_DISTANCE_M, _FOLLOW_HEIGHT_M = 18.0, 7.0   # camera of the "following" 3D view, from the unit
+
+
+def write_recording(path: Path, run: Run, outputs: dict[str, SolverOutput], metrics: dict, *,
+                    app_id: str = "skinav_graph", series_rate_hz: float = 20.0, ellipsoid_rate_hz: float = 10.0,
+                    band_interval_s: float = 1.0) -> None:
+    """Write the recording of ``run`` and its solutions to ``path`` (.rrd), atomically.
+
+    ``outputs`` maps solver name -> :class:`SolverOutput`; every named solution of every solver is drawn.
+    ``metrics`` is the metrics.json content (solution name -> metrics), shown as tables; it may be empty.
+    The file is written under a temporary name in the same folder and renamed when complete.
+    """
+    import rerun as rr
+
+    path = Path(path)
+    solutions = _named_solutions(outputs)
+    if not (series_rate_hz > 0 and ellipsoid_rate_hz > 0 and band_interval_s > 0):
+        raise DataError("write_recording: series_rate_hz, ellipsoid_rate_hz and band_interval_s must be positive")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # Rerun creates the file itself (ordinary permissions); the random name keeps concurrent writers apart.
+    tmp = path.parent / f".{path.name}.{uuid.uuid4().hex[:12]}.tmp"
+    rec = rr.RecordingStream(app_id)
+    try:
+        rec.save(tmp, default_blueprint=_blueprint(run, outputs, solutions))
+        rec.send_recording_name(run.name)
+        _Writer(rec, run, outputs, solutions, metrics, series_rate_hz, ellipsoid_rate_hz, band_interval_s).write()
+        rec.flush()
+        rec.disconnect()      # writes the footer and closes the file
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            rec.disconnect()
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+# ---- conversions ------------------------------------------------------------------------------------------
+def enu_from_ned(pos_n: np.ndarray) -> np.ndarray:
+    """(N, 3) E, N, Up from n-frame N, E, D (float32, as Rerun stores positions)."""
+    p = np.asarray(pos_n, float)
+    return np.column_stack([p[:, 1], p[:, 0], -p[:, 2]]).astype(np.float32)
+
+
+def body_quat_xyzw_enu(quat_nb_wxyz: np.ndarray) -> np.ndarray:
+    """(N, 4) x, y, z, w quaternion of R_wb = C_enu_ned · R_nb (body FRD axes drawn in the E, N, Up world)."""
+    q = np.asarray(quat_nb_wxyz, float)
+    r_nb = Rotation.from_quat(np.column_stack([q[:, 1:4], q[:, 0]]))
+    return (Rotation.from_matrix(C_ENU_NED) * r_nb).as_quat().astype(np.float32)
+
+
+def position_ellipsoids_enu(cov_nav: np.ndarray, n_sigma: float = N_SIGMA) -> tuple[np.ndarray, np.ndarray]:
+    """Half sizes (M, 3) and x, y, z, w rotations (M, 4) of the n_sigma position ellipsoids, in E, N, Up.
+
+    The ellipsoid {x : xᵀ P⁻¹ x ≤ n²} of P = V diag(λ) Vᵀ has half axes n·√λ along the columns of V.
+    """
+    P = C_ENU_NED @ np.asarray(cov_nav, float)[:, :3, :3] @ C_ENU_NED.T
+    lam, V = np.linalg.eigh(0.5 * (P + np.swapaxes(P, 1, 2)))
+    V[np.linalg.det(V) < 0, :, 2] *= -1.0      # a rotation, not a reflection
+    half = n_sigma * np.sqrt(np.maximum(lam, 0.0))
+    return half.astype(np.float32), Rotation.from_matrix(V).as_quat().astype(np.float32)
+
+
+def _stride(t_s: np.ndarray, rate_hz: float) -> int:
+    if len(t_s) < 2:
+        return 1
+    return max(1, int(round(1.0 / (rate_hz * float(np.median(np.diff(t_s)))))))
+
+
+def _every(t_s: np.ndarray, interval_s: float) -> np.ndarray:
+    """Indices of the first sample in each ``interval_s`` bin (and the last sample)."""
+    bins = np.floor((t_s - t_s[0]) / interval_s).astype(np.int64)
+    idx = np.flatnonzero(np.concatenate([[True], np.diff(bins) > 0]))
+    return idx if idx[-1] == len(t_s) - 1 else np.append(idx, len(t_s) - 1)
+
+
+def _match_times(t_ref: np.ndarray, t_query: np.ndarray, tol_s: float = 1e-3) -> np.ndarray:
+    """Index into sorted ``t_ref`` of each query time within ``tol_s``, -1 where none."""
+    t_query = np.asarray(t_query, float)
+    if len(t_ref) == 0:
+        return np.full(len(t_query), -1)
+    hi = np.clip(np.searchsorted(t_ref, t_query), 0, len(t_ref) - 1)
+    lo = np.maximum(hi - 1, 0)
+    j = np.where(np.abs(t_ref[lo] - t_query) <= np.abs(t_ref[hi] - t_query), lo, hi)
+    return np.where(np.abs(t_ref[j] - t_query) <= tol_s, j, -1)
+
+
+def error_series(solution: Trajectory, reference: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Errors solution − reference at the solution times inside the reference span.
+
+    Returns ``(t_s, values, sigma)``: values (M, 9) in :data:`ERROR_KEYS` order (m, m/s, deg; h = −D, Euler
+    angle differences wrapped to ±180°), sigma (M, 9) 1-sigma from the solution's ``cov_nav`` (NaN where not
+    known: attitude, or no covariance). The reference is interpolated linearly (position, velocity) and by
+    SLERP (attitude).
+    """
+    t_ref = reference.t_s
+    inside = (solution.t_s >= t_ref[0]) & (solution.t_s <= t_ref[-1])
+    t = solution.t_s[inside]
+    if len(t) == 0:
+        return t, np.empty((0, 9)), np.empty((0, 9))
+    pos = np.column_stack([np.interp(t, t_ref, reference.pos_n[:, i]) for i in range(3)])
+    vel = np.column_stack([np.interp(t, t_ref, reference.vel_n[:, i]) for i in range(3)])
+    if len(t_ref) > 1:
+        q = reference.quat_nb_wxyz
+        R_ref = Slerp(t_ref, Rotation.from_quat(np.column_stack([q[:, 1:4], q[:, 0]])))(t).as_matrix()
+    else:
+        R_ref = np.broadcast_to(reference.R_nb[0], (len(t), 3, 3))
+    dp = solution.pos_n[inside] - pos
+    dv = solution.vel_n[inside] - vel
+    datt = np.degrees(wrap_angle(euler_from_R(solution.R_nb[inside]) - euler_from_R(R_ref)))
+    values = np.column_stack([dp[:, 1], dp[:, 0], -dp[:, 2], dv[:, 1], dv[:, 0], dv[:, 2], datt])
+    sigma = np.full_like(values, np.nan)
+    if solution.sigma_nav is not None:
+        s = solution.sigma_nav[inside]
+        sigma[:, :6] = s[:, [1, 0, 2, 4, 3, 5]]
+    return t, values, sigma
+
+
+def _named_solutions(outputs: dict[str, SolverOutput]) -> dict[str, tuple[str, Trajectory]]:
+    """solution name -> (solver, trajectory), in the order given."""
+    out: dict[str, tuple[str, Trajectory]] = {}
+    for solver, o in outputs.items():
+        for name, traj in o.solutions.items():
+            if name in out or name == "reference":
+                raise DataError(f"write_recording: solution name {name!r} of solver {solver!r} is "
+                                f"{'reserved' if name == 'reference' else 'also used by solver ' + repr(out[name][0])}")
+            out[name] = (solver, traj)
+    return out
+
+
+def _followed(run: Run, outputs: dict[str, SolverOutput]) -> str | None:
+    """The trajectory the "following" 3D view tracks: the last solver's final solution, else the reference."""
+    if outputs:
+        return list(outputs.values())[-1].final
+    return "reference" if run.reference is not None else None
+
+
+def _color(name: str, index: int) -> tuple[int, int, int]:
+    if name == "reference":
+        return _REFERENCE_COLOR
+    return _NAMED_COLORS.get(name, _PALETTE[index % len(_PALETTE)])
+
+
+def _faded(color, alpha: int = 120) -> tuple[int, int, int, int]:
+    return (*color[:3], alpha)
+
+
+def _rejected_masks(run: Run, outputs: dict[str, SolverOutput]) -> dict[str, np.ndarray]:
+    """solver -> (len(run.gnss),) bool: fixes whose gnss_pos innovation that solver rejected."""
+    masks = {}
+    for solver, o in outputs.items():
+        inn = o.innovations_of("gnss_pos")
+        if inn is None or inn.accepted.all():
+            continue
+        j = _match_times(run.gnss.t_s, inn.t_s[~inn.accepted])
+        m = np.zeros(len(run.gnss), bool)
+        m[j[j >= 0]] = True
+        masks[solver] = m
+    return masks
+
+
+def _innovation_axes(kind: str, k: int) -> tuple[str, ...]:
+    axes = INNOVATION_AXES.get(kind, ())
+    return axes[:k] if len(axes) >= k else tuple(str(i) for i in range(k))
+
+
+# ---- what goes into the file ------------------------------------------------------------------------------
+class _Writer:
+    def __init__(self, rec, run: Run, outputs, solutions, metrics, series_rate_hz, ellipsoid_rate_hz,
+                 band_interval_s):
+        import rerun as rr
+        self.rr, self.rec, self.run, self.outputs, self.metrics = rr, rec, run, outputs, metrics or {}
+        self.solutions = solutions
+        self.series_rate_hz, self.ellipsoid_rate_hz, self.band_interval_s = (series_rate_hz, ellipsoid_rate_hz,
+                                                                             band_interval_s)
+        self.trajectories: dict[str, Trajectory] = {}
+        if run.reference is not None:
+            self.trajectories["reference"] = run.reference
+        self.trajectories.update({name: traj for name, (_, traj) in solutions.items()})
+        self.colors = {name: _color(name, i) for i, name in enumerate(self.trajectories)}
+
+    def write(self) -> None:
+        self.rec.log("world", self.rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        for name, traj in self.trajectories.items():
+            self._trajectory_3d(name, traj)
+            self._trajectory_series(name, traj)
+        self._gnss()
+        self._gates()
+        self._map()
+        self._errors()
+        self._innovations()
+        self._events()
+        self._summary()
+
+    # -- helpers
+    def _index(self, t_s):
+        return [self.rr.TimeColumn(TIMELINE, duration=np.asarray(t_s, float))]
+
+    def _series(self, path: str, t_s: np.ndarray, values: np.ndarray, names, colors, widths) -> None:
+        rr = self.rr
+        self.rec.log(path, rr.SeriesLines(colors=colors, names=names, widths=widths), static=True)
+        self.rec.send_columns(path, indexes=self._index(t_s), columns=rr.Scalars.columns(scalars=values))
+
+    def _with_band(self, path, t, value, sigma, name, color) -> None:
+        """A value with ±3σ lines where sigma is known (finite)."""
+        if sigma is not None and np.isfinite(sigma).all():
+            vals = np.column_stack([value, value + N_SIGMA * sigma, value - N_SIGMA * sigma])
+            self._series(path, t, vals, [name, f"{name} +3σ", f"{name} −3σ"],
+                         [color, _faded(color), _faded(color)], [1.5, 0.75, 0.75])
+        else:
+            self._series(path, t, value[:, None], [name], [color], [1.5])
+
+    # -- 3D
+    def _trajectory_3d(self, name: str, traj: Trajectory) -> None:
+        rr, rec = self.rr, self.rec
+        e = rr.escape_entity_path_part(name)
+        color = self.colors[name]
+        enu = enu_from_ned(traj.pos_n)
+        rec.log(f"world/{e}/path", rr.LineStrips3D([enu], colors=[color], radii=[rr.Radius.ui_points(1.5)]),
+                static=True)
+        rec.send_columns(f"world/{e}/body", indexes=self._index(traj.t_s),
+                         columns=rr.Transform3D.columns(translation=enu, quaternion=body_quat_xyzw_enu(traj.quat_nb_wxyz)))
+        if name == _followed(self.run, self.outputs):
+            rec.send_columns(f"world/{e}/anchor", indexes=self._index(traj.t_s),
+                             columns=rr.Transform3D.columns(translation=enu))
+        rec.log(f"world/{e}/body/axes", rr.Arrows3D(vectors=np.eye(3) * 1.5, colors=_AXIS_COLORS,
+                                                    labels=["x fwd", "y right", "z down"], show_labels=False),
+                static=True)
+        rec.log(f"world/{e}/body/unit", rr.Boxes3D(half_sizes=[[0.4, 0.25, 0.12]], colors=[color],
+                                                   labels=[name], show_labels=False), static=True)
+        if traj.cov_nav is None:
+            return
+        idx = np.arange(0, len(traj), _stride(traj.t_s, self.ellipsoid_rate_hz))
+        half, quat = position_ellipsoids_enu(traj.cov_nav[idx])
+        rec.log(f"world/{e}/uncertainty", rr.Ellipsoids3D.from_fields(
+            colors=[_faded(color, 160)], fill_mode=rr.components.FillMode.MajorWireframe), static=True)
+        rec.send_columns(f"world/{e}/uncertainty", indexes=self._index(traj.t_s[idx]),
+                         columns=rr.Ellipsoids3D.columns(centers=enu[idx], half_sizes=half, quaternions=quat))
+        band = _every(traj.t_s, self.band_interval_s)
+        half, quat = position_ellipsoids_enu(traj.cov_nav[band])
+        rec.log(f"world/{e}/uncertainty_band", rr.Ellipsoids3D(
+            centers=enu[band], half_sizes=half, quaternions=quat, colors=[_faded(color, 90)],
+            fill_mode=rr.components.FillMode.MajorWireframe), static=True)
+
+    def _gnss(self) -> None:
+        rr, rec, run = self.rr, self.rec, self.run
+        pos = enu_from_ned(run.gnss_pos_n)
+        rejected = _rejected_masks(run, self.outputs)
+        any_rejected = np.zeros(len(run.gnss), bool)
+        for m in rejected.values():
+            any_rejected |= m
+        radius = [rr.Radius.ui_points(3.0)]
+        rec.log("world/gnss/used", rr.Points3D(pos[~any_rejected], colors=[_GNSS_COLORS["used"]], radii=radius),
+                static=True)
+        for solver, m in rejected.items():
+            rec.log(f"world/gnss/rejected/{rr.escape_entity_path_part(solver)}",
+                    rr.Points3D(pos[m], colors=[_GNSS_COLORS["rejected"]], radii=[rr.Radius.ui_points(4.5)]),
+                    static=True)
+        if run.gnss_withheld is not None:
+            rec.log("world/gnss/withheld", rr.Points3D(enu_from_ned(run.gnss_withheld.pos_n(run.frame)),
+                                                       colors=[_GNSS_COLORS["withheld"]], radii=radius), static=True)
+
+    def _gates(self) -> None:
+        rr, rec, gates = self.rr, self.rec, self.run.gates
+        if gates is None or len(gates) == 0:
+            return
+        base = enu_from_ned(gates.pos_n)
+        colors = [_GATE_COLORS[i % 2] for i in range(len(gates))]
+        top = base + np.float32([0.0, 0.0, _POLE_HEIGHT_M])
+        rec.log("world/gates", rr.Points3D(top, labels=list(gates.names), colors=colors,
+                                           radii=[rr.Radius.ui_points(5.0)]), static=True)
+        rec.log("world/gates/poles", rr.LineStrips3D(np.stack([base, top], axis=1), colors=colors,
+                                                     radii=[rr.Radius.ui_points(3.0)]), static=True)
+
+    def _map(self) -> None:
+        rr, rec, run = self.rr, self.rec, self.run
+        for name, traj in self.trajectories.items():
+            idx = np.arange(0, len(traj), _stride(traj.t_s, self.series_rate_hz))
+            lat, lon, _ = run.frame.to_geodetic(traj.pos_n[idx])
+            rec.log(f"map/{rr.escape_entity_path_part(name)}",
+                    rr.GeoLineStrings(lat_lon=[np.column_stack([lat, lon])], colors=[self.colors[name]],
+                                      radii=[rr.Radius.ui_points(2.0)]), static=True)
+        rec.log("map/gnss/used", rr.GeoPoints(lat_lon=np.column_stack([run.gnss.lat_deg, run.gnss.lon_deg]),
+                                              colors=[_GNSS_COLORS["used"]], radii=[rr.Radius.ui_points(3.0)]),
+                static=True)
+        if run.gnss_withheld is not None:
+            w = run.gnss_withheld
+            rec.log("map/gnss/withheld", rr.GeoPoints(lat_lon=np.column_stack([w.lat_deg, w.lon_deg]),
+                                                      colors=[_GNSS_COLORS["withheld"]],
+                                                      radii=[rr.Radius.ui_points(3.0)]), static=True)
+
+    # -- time series
+    def _trajectory_series(self, name: str, traj: Trajectory) -> None:
+        e = self.rr.escape_entity_path_part(name)
+        color = self.colors[name]
+        idx = np.arange(0, len(traj), _stride(traj.t_s, self.series_rate_hz))
+        t = traj.t_s[idx]
+        self._series(f"ts/speed/{e}", t, np.linalg.norm(traj.vel_n[idx], axis=1), [name], [color], [1.5])
+        euler = np.degrees(traj.euler_rad[idx])
+        for j, angle in enumerate(("roll", "pitch", "heading")):
+            self._series(f"ts/attitude/{angle}/{e}", t, euler[:, j], [name], [color], [1.5])
+        sig = None if traj.sigma_bias is None else traj.sigma_bias[idx]
+        for group, bias, scale, col0 in (("accel", traj.accel_bias_b, 1.0, 0), ("gyro", traj.gyro_bias_b, 180.0 / np.pi, 3)):
+            if bias is None:
+                continue
+            for j, axis in enumerate("xyz"):
+                s = None if sig is None else sig[:, col0 + j] * scale
+                self._with_band(f"ts/bias/{group}_{axis}/{e}", t, bias[idx, j] * scale, s, name, color)
+
+    def _errors(self) -> None:
+        ref = self.run.reference
+        if ref is None:
+            return
+        for name, (_, traj) in self.solutions.items():
+            idx = np.arange(0, len(traj), _stride(traj.t_s, self.series_rate_hz))
+            t, values, sigma = error_series(traj.select(idx), ref)
+            if len(t) == 0:
+                continue
+            e = self.rr.escape_entity_path_part(name)
+            for j, key in enumerate(ERROR_KEYS):
+                self._with_band(f"ts/errors/{key}/{e}", t, values[:, j], sigma[:, j], name, self.colors[name])
+
+    def _innovations(self) -> None:
+        rr = self.rr
+        for solver, out in self.outputs.items():
+            color = self.colors.get(out.final, _PALETTE[0])
+            s = rr.escape_entity_path_part(solver)
+            for inn in out.innovations:
+                if len(inn) == 0:
+                    continue
+                for j, axis in enumerate(_innovation_axes(inn.kind, inn.residual.shape[1])):
+                    path = f"ts/innovations/{inn.kind}/{axis}/{s}"
+                    self._with_band(path, inn.t_s, inn.residual[:, j], inn.sigma[:, j], solver, color)
+                    bad = ~inn.accepted
+                    if bad.any():
+                        p = f"{path}_rejected"
+                        self.rec.log(p, rr.SeriesPoints(colors=[_GNSS_COLORS["rejected"]], names=[f"{solver} rejected"],
+                                                        markers=["cross"], marker_sizes=[4.0]), static=True)
+                        self.rec.send_columns(p, indexes=self._index(inn.t_s[bad]),
+                                              columns=rr.Scalars.columns(scalars=inn.residual[bad, j]))
+
+    def _events(self) -> None:
+        rr, rec, run = self.rr, self.rec, self.run
+        t0, t1 = float(run.imu.t_s[0]), float(run.imu.t_s[-1])
+        times, flags = [t0], [0.0]
+        events: list[tuple[float, str, str]] = []
+        for w in sorted(run.outages, key=lambda w: w.start_s):
+            times += [w.start_s, w.end_s]
+            flags += [1.0, 0.0]
+            events += [(w.start_s, f"GNSS outage starts ({w.duration_s:g} s)", "WARN"),
+                       (w.end_s, "GNSS outage ends", "INFO")]
+        times.append(max(t1, times[-1]))
+        flags.append(0.0)
+        order = np.argsort(times, kind="stable")
+        rec.log("events/gnss_outage", rr.SeriesLines(colors=[_GNSS_COLORS["withheld"]], names=["GNSS outage"],
+                                                     interpolation_mode=rr.components.InterpolationMode.StepAfter),
+                static=True)
+        rec.send_columns("events/gnss_outage", indexes=self._index(np.asarray(times)[order]),
+                         columns=rr.Scalars.columns(scalars=np.asarray(flags)[order]))
+        if run.motion_start_s is not None:
+            events.append((run.motion_start_s, "motion starts (end of the static phase)", "INFO"))
+        if run.motion_end_s is not None:
+            events.append((run.motion_end_s, "motion ends", "INFO"))
+        for solver, m in _rejected_masks(run, self.outputs).items():
+            for t in run.gnss.t_s[m]:
+                events.append((float(t), f"{solver}: GNSS position rejected by the gate", "WARN"))
+        if not events:
+            return
+        events.sort(key=lambda e: e[0])
+        rec.send_columns("events/log", indexes=self._index([e[0] for e in events]),
+                         columns=rr.TextLog.columns(text=[e[1] for e in events], level=[e[2] for e in events]))
+
+    def _summary(self) -> None:
+        self.rec.log("summary/metrics", self.rr.TextDocument(summary_markdown(self.run, self.outputs, self.metrics),
+                                                             media_type=self.rr.MediaType.MARKDOWN), static=True)
+
+
+def summary_markdown(run: Run, outputs: dict[str, SolverOutput], metrics: dict) -> str:
+    """Run facts and the metrics tables (RMS, max, outage max, normalized RMS) as Markdown."""
+    dur = float(run.imu.t_s[-1] - run.imu.t_s[0])
+    lines = [f"# {run.name}", "",
+             f"- {dur:.1f} s, {len(run.imu)} IMU samples, {len(run.gnss)} GNSS fixes used"
+             f"{'' if run.gnss_withheld is None else f', {len(run.gnss_withheld)} withheld'}, "
+             f"magnetometer {'no' if run.mag is None else f'{len(run.mag)} samples'}",
+             f"- origin {run.frame.lat0_deg:.7f}°, {run.frame.lon0_deg:.7f}°, {run.frame.h0_m:.2f} m; display "
+             "frame E, N, Up",
+             f"- outages: {', '.join(f'[{w.start_s:g}, {w.end_s:g}) s' for w in run.outages) or 'none'}"]
+    for solver, out in outputs.items():
+        timing = ", ".join(f"{k} {v:.2f} s" for k, v in out.timings_s.items())
+        rej = ", ".join(f"{inn.kind} {int((~inn.accepted).sum())}" for inn in out.innovations)
+        lines.append(f"- solver **{solver}**: solutions {', '.join(out.solutions)} (final {out.final})"
+                     f"{'; ' + timing if timing else ''}{'; rejected ' + rej if rej else ''}")
+    titles = {"rms": "RMS", "max": "maximum |error|", "outage_max": "maximum |error| inside outages",
+              "norm_rms": "RMS of error/σ"}
+    for table, title in titles.items():
+        rows = {name: m[table] for name, m in metrics.items() if isinstance(m, dict) and isinstance(m.get(table), dict)}
+        if not rows:
+            continue
+        keys = list(next(iter(rows.values())))
+        units = {k: u for k, u in zip(ERROR_KEYS, ERROR_UNITS)} if table != "norm_rms" else {}
+        lines += ["", f"## {title}", "", "| solution | " + " | ".join(
+            f"{k} [{units[k]}]" if k in units else k for k in keys) + " |", "|---" * (len(keys) + 1) + "|"]
+        for name, vals in rows.items():
+            lines.append(f"| {name} | " + " | ".join(_fmt(vals.get(k)) for k in keys) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(v) -> str:
+    return "–" if v is None or not np.isfinite(float(v)) else f"{float(v):.3f}"
+
+
+# ---- layout -----------------------------------------------------------------------------------------------
+def _blueprint(run: Run, outputs: dict[str, SolverOutput], solutions: dict):
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    has_ref = run.reference is not None
+
+    def ts(origin, name, legend=True):
+        return rrb.TimeSeriesView(origin=origin, name=name, plot_legend=rrb.PlotLegend(visible=legend))
+
+    def grid(views, name):
+        # one legend per grid (the colours are those of every other tab); more would hide the plots
+        return rrb.Grid(*views, grid_columns=3, name=name)
+
+    views_3d = [rrb.Spatial3DView(origin="world", name="3D course (E, N, Up)")]
+    follow = _followed(run, outputs)
+    if follow is not None:
+        # The view's origin is the followed unit's translation-only anchor, so the camera keeps a fixed offset
+        # from the skier: behind it along the mean direction of travel (down the slope), and above.
+        traj = run.reference if follow == "reference" else solutions[follow][1]
+        d = enu_from_ned(traj.pos_n[-1:] - traj.pos_n[:1])[0].astype(float)
+        d = d / np.linalg.norm(d) if np.linalg.norm(d[:2]) > 1.0 else np.array([0.0, 1.0, 0.0])
+        eye = (-_FOLLOW_DISTANCE_M * d + [0.0, 0.0, _FOLLOW_HEIGHT_M]).tolist()
+        views_3d.append(rrb.Spatial3DView(
+            origin=f"world/{rr.escape_entity_path_part(follow)}/anchor", contents="/world/**",
+            name=f"3D following {follow}",
+            eye_controls=rrb.EyeControls3D(position=eye, look_target=[0.0, 0.0, 0.0], eye_up=[0.0, 0.0, 1.0])))
+    scene = rrb.Tabs(*views_3d, rrb.MapView(origin="map", name="map"))
+    tabs = [rrb.Vertical(ts("ts/speed", "speed [m/s]"), ts("events/gnss_outage", "GNSS outage"),
+                         row_shares=[4, 1], name="speed"),
+            rrb.Vertical(*(ts(f"ts/attitude/{a}", f"{a} [deg]") for a in ("roll", "pitch", "heading")),
+                         name="attitude")]
+    if has_ref and solutions:
+        tabs.append(grid([ts(f"ts/errors/{k}", f"error {k} [{u}]", legend=(k == "e"))
+                          for k, u in zip(ERROR_KEYS, ERROR_UNITS)], "errors"))
+    trajectories = ([run.reference] if has_ref else []) + [t for _, t in solutions.values()]
+    cells = []
+    if any(t.accel_bias_b is not None for t in trajectories):
+        cells += [(f"ts/bias/accel_{a}", f"accel bias {a} [m/s²]") for a in "xyz"]
+    if any(t.gyro_bias_b is not None for t in trajectories):
+        cells += [(f"ts/bias/gyro_{a}", f"gyro bias {a} [deg/s]") for a in "xyz"]
+    if cells:
+        tabs.append(grid([ts(o, n, legend=(i == 0)) for i, (o, n) in enumerate(cells)], "biases"))
+    kinds = {}
+    for out in outputs.values():
+        for inn in out.innovations:
+            if len(inn):
+                kinds.setdefault(inn.kind, _innovation_axes(inn.kind, inn.residual.shape[1]))
+    if kinds:
+        cells = [(k, a) for k, axes in kinds.items() for a in axes]
+        tabs.append(grid([ts(f"ts/innovations/{k}/{a}", f"{k} {a} [{INNOVATION_UNITS.get(k, '')}]", legend=(i == 0))
+                          for i, (k, a) in enumerate(cells)], "innovations"))
+    tabs.append(rrb.Vertical(rrb.TextDocumentView(origin="summary/metrics", name="summary"),
+                             rrb.TextLogView(origin="events/log", name="events"), name="summary"))
+    return rrb.Blueprint(rrb.Horizontal(scene, rrb.Tabs(*tabs), column_shares=[3, 2]), collapse_panels=False)
