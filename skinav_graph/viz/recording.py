@@ -262,7 +262,9 @@ class _Writer:
 
     # -- helpers
     def _index(self, t_s):
-        return [self.rr.TimeColumn(TIMELINE, duration=np.asarray(t_s, float))]
+        # Rerun keeps integer nanoseconds; round here (it would truncate: 2.05 s -> 2.049999999 s)
+        ns = np.round(np.asarray(t_s, float) * 1e9).astype(np.int64)
+        return [self.rr.TimeColumn(TIMELINE, duration=ns.astype("timedelta64[ns]"))]
 
     def _series(self, path: str, t_s: np.ndarray, values: np.ndarray, names, colors, widths) -> None:
         rr = self.rr
