@@ -11,8 +11,8 @@ import pytest
 
 from skinav_graph.data import OutageWindow, Trajectory, apply_outages
 from skinav_graph.errors import DataError, InputFileError
-from skinav_graph.rotations import (R_from_euler, R_from_quat_wxyz, euler_from_R, exp_so3, log_so3,
-                                    quat_wxyz_from_R, wrap_angle)
+from skinav_graph.evaluate import ERROR_KEYS, evaluate
+from skinav_graph.rotations import R_from_euler, R_from_quat_wxyz, exp_so3, quat_wxyz_from_R
 from skinav_graph.solution import Innovations, SolverOutput
 from skinav_graph.viz import recording, view
 from conftest import make_small_run
@@ -143,6 +143,10 @@ def test_gnss_points_by_status_and_gates(inputs, written):
     rejected_pos = np.array(static["/world/gnss/rejected/ekf_rts"]["Points3D:positions"][0][0])
     p = run.gnss_pos_n[run.gnss.t_s == 2.0][0]
     np.testing.assert_allclose(rejected_pos, [p[1], p[0], -p[2]], atol=1e-4)
+    assert len(static["/map/gnss/used"]["GeoPoints:positions"][0]) == 3
+    assert len(static["/map/gnss/rejected"]["GeoPoints:positions"][0]) == 1
+    lat, lon = static["/map/gnss/withheld"]["GeoPoints:positions"][0][0]
+    assert (lat, lon) == pytest.approx((run.gnss_withheld.lat_deg[0], run.gnss_withheld.lon_deg[0]), abs=1e-12)
     assert static["/world/gates"]["Points3D:labels"][0] == ["G1", "G2"]
     assert len(static["/world/gates/poles"]["LineStrips3D:strips"][0]) == 2
 
@@ -180,6 +184,7 @@ def test_time_series_rows_and_values(inputs, written):
         np.testing.assert_allclose(vals[:, 1] - vals[:, 0], 3.0 * sigma, rtol=1e-9)
         np.testing.assert_allclose(vals[:, 0] - vals[:, 2], 3.0 * sigma, rtol=1e-9)
     assert "/ts/errors/e/reference" not in temporal
+    assert np.array(temporal["/ts/errors/roll/ekf_rts"]["Scalars:scalars"]).shape == (100, 3)   # σ from φ_n
     # biases in deg/s with bands; the reference has no sigma and so a single line
     gyro = np.array(temporal["/ts/bias/gyro_x/ekf_rts"]["Scalars:scalars"])
     np.testing.assert_allclose(gyro[:, 0], np.degrees(1e-3 - 1e-4), rtol=1e-9)
@@ -215,26 +220,41 @@ def test_rrd_verifies_with_the_rerun_cli(written):
     assert res.returncode == 0, res.stderr
 
 
-def test_error_series_recovers_the_known_error():
-    run = make_small_run()
-    sol = perturbed(run.reference, step=3)
-    t, values, sigma = recording.error_series(sol, run.reference)
-    np.testing.assert_allclose(t, sol.t_s)
-    np.testing.assert_allclose(values[:, :6], np.tile([DP_N[1], DP_N[0], -DP_N[2], DV_N[1], DV_N[0], DV_N[2]],
-                                                      (len(t), 1)), atol=1e-12)
-    np.testing.assert_allclose(sigma[:, :6], np.tile(SIGMA_NAV[[1, 0, 2, 4, 3, 5]], (len(t), 1)), rtol=1e-12)
-    # between reference samples: position linearly interpolated, attitude by SLERP (half way here)
-    k = np.arange(0, len(run.reference) - 1, 3)
-    mid = Trajectory(run.reference.t_s[k] + 0.005, sol.pos_n[: len(k)], sol.vel_n[: len(k)],
-                     sol.quat_nb_wxyz[: len(k)])
-    _, v_mid, s_mid = recording.error_series(mid, run.reference)
-    p_ref = 0.5 * (run.reference.pos_n[k] + run.reference.pos_n[k + 1])
-    np.testing.assert_allclose(v_mid[:, [1, 0]], (mid.pos_n - p_ref)[:, :2], atol=1e-12)
-    R0, R1 = run.reference.R_nb[k], run.reference.R_nb[k + 1]
-    R_half = exp_so3(0.5 * log_so3(R1 @ np.swapaxes(R0, 1, 2))) @ R0
-    d_euler = np.degrees(wrap_angle(euler_from_R(mid.R_nb) - euler_from_R(R_half)))
-    np.testing.assert_allclose(v_mid[:, 6:], d_euler, atol=1e-9)
-    assert np.isnan(s_mid).all()                       # no covariance, no sigma
+def test_error_series_are_those_of_the_evaluation_module(inputs, written):
+    run, outputs, _ = inputs
+    _, (temporal, _, _) = written
+    traj = outputs["ekf_rts"].solutions["ekf_forward"]
+    ev = evaluate(traj, run.reference, motion_window=(run.motion_start_s, run.motion_end_s), windows=run.outages,
+                  estimate_boresight=False)
+    for j, key in enumerate(ERROR_KEYS):
+        vals = np.array(temporal[f"/ts/errors/{key}/ekf_forward"]["Scalars:scalars"])
+        np.testing.assert_allclose(vals[:, 0], ev.errors.values[::5, j], atol=1e-12)
+        np.testing.assert_allclose(vals[:, 1] - vals[:, 0], 3.0 * ev.errors.sigma[::5, j], rtol=1e-9)
+    # the known attitude error, twice PHI_N, is seen mostly in roll/pitch/heading of the same order
+    att = np.array([np.array(temporal[f"/ts/errors/{k}/ekf_forward"]["Scalars:scalars"])[:, 0]
+                    for k in ("roll", "pitch", "heading")])
+    assert 0.1 < np.abs(att).max() < 10.0
+
+
+def test_evaluation_options_follow_the_metrics_or_the_caller(inputs, tmp_path):
+    assert recording.evaluation_options(None) == {"estimate_boresight": False, "estimate_time_offset": False}
+    assert recording.evaluation_options({"boresight_deg": [0.0, 0.0, 0.0], "time_offset_s": 0.0}) == {
+        "estimate_boresight": False, "estimate_time_offset": False}
+    assert recording.evaluation_options({"boresight_deg": [0.1, 0.0, 0.0], "time_offset_s": 0.5}) == {
+        "estimate_boresight": True, "estimate_time_offset": True, "max_time_offset_s": 0.75}
+    # a solution mounted with a constant boresight: estimated away when asked, seen in the errors when not
+    run, _, _ = inputs
+    ref = run.reference
+    R_b = R_from_euler(np.radians([2.0, -1.0, 3.0]))
+    sol = Trajectory(ref.t_s, ref.pos_n, ref.vel_n, quat_wxyz_from_R(ref.R_nb @ R_b))
+    outputs = {"graph_batch": SolverOutput("graph_batch", {"graph_batch": sol}, "graph_batch")}
+    heading = {}
+    for estimate in (True, False):
+        path = tmp_path / f"b{estimate}.rrd"
+        recording.write_recording(path, run, outputs, {}, evaluation={"estimate_boresight": estimate})
+        temporal, _, _ = _read(path)
+        heading[estimate] = np.abs(np.array(temporal["/ts/errors/heading/graph_batch"]["Scalars:scalars"])).max()
+    assert heading[True] < 1e-6 < 0.5 < heading[False]
 
 
 def test_ellipsoid_axes_and_body_quaternion_conventions():

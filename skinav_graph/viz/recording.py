@@ -22,15 +22,16 @@ Entity layout (``<traj>`` is ``reference`` or a solution name such as ``ekf_rts`
     world/gnss/rejected/<solver>            Points3D, fixes that solver's gate rejected (static)
     world/gnss/withheld                     Points3D, fixes withheld inside outage windows (static)
     world/gates, world/gates/poles          Points3D with labels and LineStrips3D poles (static)
-    map/<traj>, map/gnss/...                GeoLineStrings / GeoPoints (WGS-84) for the map view (static)
+    map/<traj>, map/gnss/{used,rejected,withheld}  GeoLineStrings / GeoPoints (WGS-84) for the map view
     ts/speed/<traj>                         Scalars, speed |v| in m/s
     ts/attitude/{roll,pitch,heading}/<traj> Scalars, degrees
     ts/bias/{accel,gyro}_{x,y,z}/<traj>     Scalars, m/s² and deg/s; solutions add ±3σ
     ts/errors/<key>/<solution>              Scalars, solution − reference (e n h m, ve vn vd m/s, roll pitch
-                                            heading deg) with ±3σ from the solution's covariance where known
+                                            heading deg) from skinav_graph.evaluate, with ±3σ from the
+                                            solution's covariance where it has one
     ts/innovations/<kind>/<axis>/<solver>   Scalars, residual with ±3σ; ``<solver>_rejected`` SeriesPoints
     events/gnss_outage                      Scalars, 1 inside an outage window, 0 outside (step)
-    events/log                              TextLog: motion start/end, outage start/end
+    events/log                              TextLog: motion start/end, outage start/end, rejections, warnings
     summary/metrics                         TextDocument (Markdown): run facts and metrics tables (static)
 
 Time series are decimated to ``series_rate_hz`` (default 20 Hz); the body poses stay at the full rate.
@@ -41,19 +42,18 @@ import contextlib
 import os
 import uuid
 from pathlib import Path
+from typing import Any, Mapping
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from ..data import Run, Trajectory
 from ..errors import DataError
-from ..rotations import euler_from_R, wrap_angle
+from ..evaluate import ERROR_KEYS, ERROR_UNITS, evaluate
 from ..solution import INNOVATION_AXES, INNOVATION_UNITS, SolverOutput
 
 TIMELINE = "t"
 N_SIGMA = 3.0                 # every band is ±3σ: the truth (or a residual) should stay inside
-ERROR_KEYS = ("e", "n", "h", "ve", "vn", "vd", "roll", "pitch", "heading")
-ERROR_UNITS = ("m", "m", "m", "m/s", "m/s", "m/s", "deg", "deg", "deg")
 
 # NED -> ENU (a proper rotation: 180° about (1, 1, 0)/√2).
 C_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -70,13 +70,18 @@ _FOLLOW_DISTANCE_M, _FOLLOW_HEIGHT_M = 18.0, 7.0   # camera of the "following" 3
 
 
 def write_recording(path: Path, run: Run, outputs: dict[str, SolverOutput], metrics: dict, *,
-                    app_id: str = "skinav_graph", series_rate_hz: float = 20.0, ellipsoid_rate_hz: float = 10.0,
+                    app_id: str = "skinav_graph", evaluation: Mapping[str, Any] | None = None,
+                    series_rate_hz: float = 20.0, ellipsoid_rate_hz: float = 10.0,
                     band_interval_s: float = 1.0) -> None:
     """Write the recording of ``run`` and its solutions to ``path`` (.rrd), atomically.
 
     ``outputs`` maps solver name -> :class:`SolverOutput`; every named solution of every solver is drawn.
     ``metrics`` is the metrics.json content (solution name -> metrics), shown as tables; it may be empty.
-    The file is written under a temporary name in the same folder and renamed when complete.
+    The error series against ``run.reference`` come from :func:`skinav_graph.evaluate.evaluate` over the
+    run's motion window and outages, with ``evaluation`` as its options (``estimate_boresight``,
+    ``estimate_time_offset``, ``max_time_offset_s``, ``interpolation``); when None they are inferred per
+    solution from its metrics entry (:func:`evaluation_options`) so that the plots show what metrics.json
+    scored. The file is written under a temporary name in the same folder and renamed when complete.
     """
     import rerun as rr
 
@@ -91,7 +96,8 @@ def write_recording(path: Path, run: Run, outputs: dict[str, SolverOutput], metr
     try:
         rec.save(tmp, default_blueprint=_blueprint(run, outputs, solutions))
         rec.send_recording_name(run.name)
-        _Writer(rec, run, outputs, solutions, metrics, series_rate_hz, ellipsoid_rate_hz, band_interval_s).write()
+        _Writer(rec, run, outputs, solutions, metrics, evaluation, series_rate_hz, ellipsoid_rate_hz,
+                band_interval_s).write()
         rec.flush()
         rec.disconnect()      # writes the footer and closes the file
         os.replace(tmp, path)
@@ -112,9 +118,11 @@ def enu_from_ned(pos_n: np.ndarray) -> np.ndarray:
 
 def body_quat_xyzw_enu(quat_nb_wxyz: np.ndarray) -> np.ndarray:
     """(N, 4) x, y, z, w quaternion of R_wb = C_enu_ned · R_nb (body FRD axes drawn in the E, N, Up world)."""
-    q = np.asarray(quat_nb_wxyz, float)
-    r_nb = Rotation.from_quat(np.column_stack([q[:, 1:4], q[:, 0]]))
-    return (Rotation.from_matrix(C_ENU_NED) * r_nb).as_quat().astype(np.float32)
+    b = np.asarray(quat_nb_wxyz, float)
+    bw, bx, by, bz = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    # Hamilton product q_C ⊗ q_nb with q_C = (x, y, z, w) = (s, s, 0, 0), s = 1/√2 (scipy's product is ~4x slower)
+    s = np.sqrt(0.5)
+    return (s * np.column_stack([bw + bz, bw - bz, by - bx, -bx - by])).astype(np.float32)
 
 
 def position_ellipsoids_enu(cov_nav: np.ndarray, n_sigma: float = N_SIGMA) -> tuple[np.ndarray, np.ndarray]:
@@ -153,35 +161,17 @@ def _match_times(t_ref: np.ndarray, t_query: np.ndarray, tol_s: float = 1e-3) ->
     return np.where(np.abs(t_ref[j] - t_query) <= tol_s, j, -1)
 
 
-def error_series(solution: Trajectory, reference: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Errors solution − reference at the solution times inside the reference span.
-
-    Returns ``(t_s, values, sigma)``: values (M, 9) in :data:`ERROR_KEYS` order (m, m/s, deg; h = −D, Euler
-    angle differences wrapped to ±180°), sigma (M, 9) 1-sigma from the solution's ``cov_nav`` (NaN where not
-    known: attitude, or no covariance). The reference is interpolated linearly (position, velocity) and by
-    SLERP (attitude).
-    """
-    t_ref = reference.t_s
-    inside = (solution.t_s >= t_ref[0]) & (solution.t_s <= t_ref[-1])
-    t = solution.t_s[inside]
-    if len(t) == 0:
-        return t, np.empty((0, 9)), np.empty((0, 9))
-    pos = np.column_stack([np.interp(t, t_ref, reference.pos_n[:, i]) for i in range(3)])
-    vel = np.column_stack([np.interp(t, t_ref, reference.vel_n[:, i]) for i in range(3)])
-    if len(t_ref) > 1:
-        q = reference.quat_nb_wxyz
-        R_ref = Slerp(t_ref, Rotation.from_quat(np.column_stack([q[:, 1:4], q[:, 0]])))(t).as_matrix()
-    else:
-        R_ref = np.broadcast_to(reference.R_nb[0], (len(t), 3, 3))
-    dp = solution.pos_n[inside] - pos
-    dv = solution.vel_n[inside] - vel
-    datt = np.degrees(wrap_angle(euler_from_R(solution.R_nb[inside]) - euler_from_R(R_ref)))
-    values = np.column_stack([dp[:, 1], dp[:, 0], -dp[:, 2], dv[:, 1], dv[:, 0], dv[:, 2], datt])
-    sigma = np.full_like(values, np.nan)
-    if solution.sigma_nav is not None:
-        s = solution.sigma_nav[inside]
-        sigma[:, :6] = s[:, [1, 0, 2, 4, 3, 5]]
-    return t, values, sigma
+def evaluation_options(metrics_entry: Mapping | None) -> dict:
+    """Options for :func:`skinav_graph.evaluate.evaluate` that reproduce the alignment a metrics.json entry
+    reports: a boresight is estimated when the entry has a non-zero one, a time offset when it has one."""
+    m = metrics_entry if isinstance(metrics_entry, Mapping) else {}
+    bore = np.asarray([np.nan if v is None else v for v in m.get("boresight_deg") or [0.0]], float)
+    offset = m.get("time_offset_s")
+    offset = 0.0 if offset is None or not np.isfinite(offset) else float(offset)
+    opts = {"estimate_boresight": bool(np.any(np.nan_to_num(bore) != 0.0)), "estimate_time_offset": offset != 0.0}
+    if offset != 0.0:
+        opts["max_time_offset_s"] = max(0.2, 1.5 * abs(offset))
+    return opts
 
 
 def _named_solutions(outputs: dict[str, SolverOutput]) -> dict[str, tuple[str, Trajectory]]:
@@ -213,9 +203,10 @@ def _faded(color, alpha: int = 120) -> tuple[int, int, int, int]:
     return (*color[:3], alpha)
 
 
-def _rejected_masks(run: Run, outputs: dict[str, SolverOutput]) -> dict[str, np.ndarray]:
-    """solver -> (len(run.gnss),) bool: fixes whose gnss_pos innovation that solver rejected."""
-    masks = {}
+def _rejected_masks(run: Run, outputs: dict[str, SolverOutput]) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+    """solver -> (len(run.gnss),) bool: fixes whose gnss_pos innovation that solver rejected; and solver ->
+    number of rejected innovations that match no fix in time (they still appear in the innovation plots)."""
+    masks, unmatched = {}, {}
     for solver, o in outputs.items():
         inn = o.innovations_of("gnss_pos")
         if inn is None or inn.accepted.all():
@@ -224,7 +215,9 @@ def _rejected_masks(run: Run, outputs: dict[str, SolverOutput]) -> dict[str, np.
         m = np.zeros(len(run.gnss), bool)
         m[j[j >= 0]] = True
         masks[solver] = m
-    return masks
+        if (j < 0).any():
+            unmatched[solver] = int((j < 0).sum())
+    return masks, unmatched
 
 
 def _innovation_axes(kind: str, k: int) -> tuple[str, ...]:
@@ -234,10 +227,12 @@ def _innovation_axes(kind: str, k: int) -> tuple[str, ...]:
 
 # ---- what goes into the file ------------------------------------------------------------------------------
 class _Writer:
-    def __init__(self, rec, run: Run, outputs, solutions, metrics, series_rate_hz, ellipsoid_rate_hz,
+    def __init__(self, rec, run: Run, outputs, solutions, metrics, evaluation, series_rate_hz, ellipsoid_rate_hz,
                  band_interval_s):
         import rerun as rr
         self.rr, self.rec, self.run, self.outputs, self.metrics = rr, rec, run, outputs, metrics or {}
+        self.evaluation = None if evaluation is None else dict(evaluation)
+        self.notes: list[tuple[float, str, str]] = []       # (t, text, level) for the event log
         self.solutions = solutions
         self.series_rate_hz, self.ellipsoid_rate_hz, self.band_interval_s = (series_rate_hz, ellipsoid_rate_hz,
                                                                              band_interval_s)
@@ -246,6 +241,11 @@ class _Writer:
             self.trajectories["reference"] = run.reference
         self.trajectories.update({name: traj for name, (_, traj) in solutions.items()})
         self.colors = {name: _color(name, i) for i, name in enumerate(self.trajectories)}
+        self.rejected, unmatched = _rejected_masks(run, outputs)
+        self.accepted_by_all = ~np.logical_or.reduce([np.zeros(len(run.gnss), bool), *self.rejected.values()])
+        for solver, n in unmatched.items():
+            self.notes.append((float(run.imu.t_s[0]), f"{solver}: {n} rejected GNSS positions match no fix in time",
+                               "WARN"))
 
     def write(self) -> None:
         self.rec.log("world", self.rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -315,14 +315,10 @@ class _Writer:
     def _gnss(self) -> None:
         rr, rec, run = self.rr, self.rec, self.run
         pos = enu_from_ned(run.gnss_pos_n)
-        rejected = _rejected_masks(run, self.outputs)
-        any_rejected = np.zeros(len(run.gnss), bool)
-        for m in rejected.values():
-            any_rejected |= m
         radius = [rr.Radius.ui_points(3.0)]
-        rec.log("world/gnss/used", rr.Points3D(pos[~any_rejected], colors=[_GNSS_COLORS["used"]], radii=radius),
-                static=True)
-        for solver, m in rejected.items():
+        rec.log("world/gnss/used", rr.Points3D(pos[self.accepted_by_all], colors=[_GNSS_COLORS["used"]],
+                                               radii=radius), static=True)
+        for solver, m in self.rejected.items():
             rec.log(f"world/gnss/rejected/{rr.escape_entity_path_part(solver)}",
                     rr.Points3D(pos[m], colors=[_GNSS_COLORS["rejected"]], radii=[rr.Radius.ui_points(4.5)]),
                     static=True)
@@ -350,9 +346,13 @@ class _Writer:
             rec.log(f"map/{rr.escape_entity_path_part(name)}",
                     rr.GeoLineStrings(lat_lon=[np.column_stack([lat, lon])], colors=[self.colors[name]],
                                       radii=[rr.Radius.ui_points(2.0)]), static=True)
-        rec.log("map/gnss/used", rr.GeoPoints(lat_lon=np.column_stack([run.gnss.lat_deg, run.gnss.lon_deg]),
-                                              colors=[_GNSS_COLORS["used"]], radii=[rr.Radius.ui_points(3.0)]),
-                static=True)
+        lat_lon = np.column_stack([run.gnss.lat_deg, run.gnss.lon_deg])
+        rec.log("map/gnss/used", rr.GeoPoints(lat_lon=lat_lon[self.accepted_by_all], colors=[_GNSS_COLORS["used"]],
+                                              radii=[rr.Radius.ui_points(3.0)]), static=True)
+        if not self.accepted_by_all.all():
+            rec.log("map/gnss/rejected", rr.GeoPoints(lat_lon=lat_lon[~self.accepted_by_all],
+                                                      colors=[_GNSS_COLORS["rejected"]],
+                                                      radii=[rr.Radius.ui_points(4.5)]), static=True)
         if run.gnss_withheld is not None:
             w = run.gnss_withheld
             rec.log("map/gnss/withheld", rr.GeoPoints(lat_lon=np.column_stack([w.lat_deg, w.lon_deg]),
@@ -378,17 +378,24 @@ class _Writer:
                 self._with_band(f"ts/bias/{group}_{axis}/{e}", t, bias[idx, j] * scale, s, name, color)
 
     def _errors(self) -> None:
-        ref = self.run.reference
-        if ref is None:
+        run = self.run
+        if run.reference is None:
             return
         for name, (_, traj) in self.solutions.items():
-            idx = np.arange(0, len(traj), _stride(traj.t_s, self.series_rate_hz))
-            t, values, sigma = error_series(traj.select(idx), ref)
-            if len(t) == 0:
+            opts = self.evaluation if self.evaluation is not None else evaluation_options(self.metrics.get(name))
+            try:
+                errors = evaluate(traj, run.reference, motion_window=(run.motion_start_s, run.motion_end_s),
+                                  windows=run.outages, **opts).errors
+            except DataError as err:      # e.g. no overlap with the reference: draw everything else
+                self.notes.append((float(traj.t_s[0]), f"{name}: no error series ({err})", "WARN"))
                 continue
+            idx = np.arange(0, len(errors), _stride(errors.t_s, self.series_rate_hz))
+            t, values = errors.t_s[idx], errors.values[idx]
+            sigma = None if errors.sigma is None else errors.sigma[idx]
             e = self.rr.escape_entity_path_part(name)
-            for j, key in enumerate(ERROR_KEYS):
-                self._with_band(f"ts/errors/{key}/{e}", t, values[:, j], sigma[:, j], name, self.colors[name])
+            for j, key in enumerate(errors.keys):
+                self._with_band(f"ts/errors/{key}/{e}", t, values[:, j], None if sigma is None else sigma[:, j],
+                                name, self.colors[name])
 
     def _innovations(self) -> None:
         rr = self.rr
@@ -431,9 +438,10 @@ class _Writer:
             events.append((run.motion_start_s, "motion starts (end of the static phase)", "INFO"))
         if run.motion_end_s is not None:
             events.append((run.motion_end_s, "motion ends", "INFO"))
-        for solver, m in _rejected_masks(run, self.outputs).items():
+        for solver, m in self.rejected.items():
             for t in run.gnss.t_s[m]:
                 events.append((float(t), f"{solver}: GNSS position rejected by the gate", "WARN"))
+        events += self.notes
         if not events:
             return
         events.sort(key=lambda e: e[0])
