@@ -341,3 +341,12 @@ def test_display_detection_and_viewer_command(tmp_path):
     cmd = view.viewer_command(tmp_path / "x.rrd")
     assert cmd[:3] == [sys.executable, "-m", "rerun_cli"] and cmd[3].endswith("x.rrd")
 
+
+
+def test_run_viewer_reports_a_viewer_that_could_not_open(capsys):
+    fails = [sys.executable, "-c", "import sys; sys.stderr.write('Error: Failed to open connection to X server\\n')"]
+    assert view.run_viewer(fails) == 1                           # exit status 0, but an error line
+    assert "X server" in capsys.readouterr().err
+    assert view.run_viewer([sys.executable, "-c", "import sys; sys.stderr.write('INFO ok\\n')"]) == 0
+    assert view.run_viewer([sys.executable, "-c", "raise SystemExit(3)"]) == 3
+    assert view.run_viewer(["/nonexistent/rerun-viewer"]) == 1

@@ -84,11 +84,26 @@ def view(target: Path) -> int:
         print(f"No display here (DISPLAY and WAYLAND_DISPLAY are unset), so the Rerun viewer cannot open.\n"
               f"{how_to_open(path)}")
         return 0
-    try:
-        status = subprocess.call(viewer_command(path))
-    except OSError as err:
-        print(f"could not start the Rerun viewer ({err}).\n{how_to_open(path)}", file=sys.stderr)
-        return 1
+    status = run_viewer(viewer_command(path))
     if status != 0:
-        print(f"the Rerun viewer exited with status {status}.\n{how_to_open(path)}", file=sys.stderr)
+        print(f"the Rerun viewer did not start or failed (status {status}).\n{how_to_open(path)}", file=sys.stderr)
     return status
+
+
+def run_viewer(cmd: list[str]) -> int:
+    """Run the viewer, passing its log through to stderr; its exit status, or 1 if it reported an error.
+
+    The viewer exits with status 0 even when it cannot open a window ("Error: winit EventLoopError: ...
+    Failed to open connection to X server"), so its error lines are watched too.
+    """
+    try:
+        proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, errors="replace")
+    except OSError as err:
+        print(f"could not start {cmd[0]}: {err}", file=sys.stderr)
+        return 1
+    failed = False
+    for line in proc.stderr:
+        sys.stderr.write(line)
+        failed |= line.startswith("Error:")
+    status = proc.wait()
+    return 1 if status == 0 and failed else status
