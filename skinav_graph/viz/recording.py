@@ -514,7 +514,8 @@ def _blueprint(run: Run, outputs: dict[str, SolverOutput], solutions: dict):
             origin=f"world/{rr.escape_entity_path_part(follow)}/anchor", contents="/world/**",
             name=f"3D following {follow}",
             eye_controls=rrb.EyeControls3D(position=eye, look_target=[0.0, 0.0, 0.0], eye_up=[0.0, 0.0, 1.0])))
-    scene = rrb.Tabs(*views_3d, rrb.MapView(origin="map", name="map"))
+    # open on the unit close up when there is one to follow; the course overview is the first tab
+    scene = rrb.Tabs(*views_3d, rrb.MapView(origin="map", name="map"), active_tab=len(views_3d) - 1)
     tabs = [rrb.Vertical(ts("ts/speed", "speed [m/s]"), ts("events/gnss_outage", "GNSS outage"),
                          row_shares=[4, 1], name="speed"),
             rrb.Vertical(*(ts(f"ts/attitude/{a}", f"{a} [deg]") for a in ("roll", "pitch", "heading")),
