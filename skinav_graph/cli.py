@@ -141,6 +141,11 @@ def cmd_campaign(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    from .viz.view import view
+    return view(Path(args.target))
+
+
 def cmd_info(args) -> int:
     """Load a run.yaml and its files, check them and print what is there."""
     from .config import load_config
@@ -196,6 +201,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster (tcp://host:port)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_campaign)
+
+    s = sub.add_parser("view", help="open a Rerun recording (FILE.rrd or a solve output folder) in the viewer")
+    s.add_argument("target", metavar="FILE.rrd|RUN_OUTPUT_DIR")
+    s.set_defaults(func=cmd_view)
 
     s = sub.add_parser("info", help="check a run.yaml and its data files and print a summary")
     s.add_argument("config")

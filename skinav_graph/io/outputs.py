@@ -21,21 +21,19 @@ from pathlib import Path
 
 import numpy as np
 
-from ..solution import Innovations, SolverOutput
+from ..solution import INNOVATION_AXES, INNOVATION_UNITS, Innovations, SolverOutput
 from .atomic import staged_directory
 from .native import format_trajectory
 from .tables import format_table
 
-_AXES = {"gnss_pos": ("n", "e", "d"), "gnss_vel": ("n", "e", "d"), "mag": ("x", "y", "z"), "zupt": ("n", "e", "d")}
-_UNITS = {"gnss_pos": "m", "gnss_vel": "mps", "mag": "uT", "zupt": "mps"}
 
 
 def format_innovations(inn: Innovations) -> str:
     k = inn.residual.shape[1]
-    axes = _AXES.get(inn.kind, tuple(str(i) for i in range(k)))[:k]
+    axes = INNOVATION_AXES.get(inn.kind, ())[:k]
     if len(axes) < k:
         axes = tuple(str(i) for i in range(k))
-    u = _UNITS.get(inn.kind, "")
+    u = INNOVATION_UNITS.get(inn.kind, "").replace("/", "p")     # column names: m, mps, uT
     cols = ["t_s"] + [f"residual_{a}_{u}" for a in axes] + [f"sigma_{a}_{u}" for a in axes] + ["nis", "accepted"]
     data = np.column_stack([inn.t_s, inn.residual, inn.sigma, inn.nis, inn.accepted.astype(float)])
     return format_table(cols, data, [f"skinav_graph innovations v1: {inn.kind}",
@@ -72,7 +70,9 @@ def write_solve_outputs(out_dir: str | Path, run, outputs: dict[str, SolverOutpu
             single.write_report(stage, run, outputs, metrics)
         if cfg.output.rerun:
             from ..viz import recording
-            recording.write_recording(stage / cfg.output.rerun, run, outputs, metrics)
+            recording.write_recording(stage / cfg.output.rerun, run, outputs, metrics, evaluation=dict(
+                estimate_boresight=cfg.evaluation.boresight, estimate_time_offset=cfg.evaluation.time_offset,
+                max_time_offset_s=cfg.evaluation.max_time_offset_s, interpolation=cfg.evaluation.interpolation))
         files = tuple(sorted(p.name for p in stage.iterdir()))
     return files
 
