@@ -25,8 +25,17 @@ def sections():
         pass
     for title, prefix, module, cls in (("solve.ekf", "solve.ekf", "skinav_graph.ekf.settings", "EkfSettings"),
                                        ("solve.graph", "solve.graph", "skinav_graph.graph.settings", "GraphSettings"),
-                                       ("inputs.imu.mapping / inputs.mag.mapping (format csv)", "mapping",
-                                        "skinav_graph.io.csv_imu", "CsvImuMapping")):
+                                       ("inputs.imu.mapping (format csv)", "mapping",
+                                        "skinav_graph.io.csv_imu", "CsvImuMapping"),
+                                       ("inputs.mag.mapping (format csv)", "mapping",
+                                        "skinav_graph.io.csv_imu", "CsvMagMapping"),
+                                       ("inputs.gnss.options (format rtklib_pos)", "options",
+                                        "skinav_graph.io.readers", "RtklibPosOptions"),
+                                       ("inputs.gnss.options (format nmea)", "options",
+                                        "skinav_graph.io.nmea", "NmeaOptions"),
+                                       ("inputs.gnss.options (format ubx)", "options",
+                                        "skinav_graph.io.ubx", "UbxOptions"),
+                                       ("campaign.yaml", "", "skinav_graph.campaign", "CampaignConfig")):
         try:
             import importlib
             out.append((title, prefix, getattr(importlib.import_module(module), cls)))

@@ -19,6 +19,7 @@ import yaml
 
 from . import sensors
 from .errors import ConfigError
+from .io.export import ExportSettings
 from .settings import from_mapping, setting, to_mapping
 
 SOLVER_NAMES = ("graph_batch", "graph_isam2", "graph_fixed_lag", "ekf_rts")
@@ -38,13 +39,15 @@ class GnssInput:
     min_quality: int = setting(6, doc="drop fixes whose RTKLIB quality flag is worse (larger) than this",
                                range=(1, 6))
     date: str | None = setting(None, doc="UTC date (YYYY-MM-DD) for NMEA logs without RMC sentences")
+    options: dict | None = setting(None, doc="options of the format's reader (see the readers section)")
 
 
 @dataclass(frozen=True)
 class SensorInput:
     file: str = setting(doc="data file, relative to run.yaml")
     format: str = setting("native", doc="file format", choices=SENSOR_FORMATS)
-    mapping: dict | None = setting(None, doc="column mapping and units for format csv (see the readers section)")
+    mapping: dict | str | None = setting(None, doc="column mapping and units for format csv: a preset name or a "
+                                                   "mapping (see the readers section)")
     time_offset_s: float = setting(0.0, doc="added to every time stamp of this file", unit="s", range=(-3600, 3600))
 
 
@@ -226,8 +229,8 @@ class Output:
     dir: str = setting("out", doc="output folder, relative to run.yaml (overridden by --out)")
     rerun: str | None = setting(None, doc="write an offline Rerun recording (.rrd) here, relative to the output folder")
     report: bool = setting(True, doc="write the HTML and Markdown report")
-    exports: tuple[str, ...] = setting((), doc="extra exports of the final trajectory",
-                                       choices=("csv", "gpx", "kml"))
+    export: ExportSettings | None = setting(None, doc="exports of the final trajectory for coaches and mapping "
+                                                      "tools (trajectory CSV, GPX, KML); null = none")
 
 
 @dataclass(frozen=True)
@@ -323,11 +326,27 @@ def _check(cfg: RunConfig, path: Path | None) -> None:
         cfg.sensors.imu.model()
         cfg.sensors.mag.model()
         cfg.sensors.gnss.model()
+        _check_reader_options(cfg, f)
     except ConfigError as err:
         if f and not err.file:
             raise ConfigError(str(err).split(": ", 1)[1] if err.key_path else str(err), key_path=err.key_path,
                               file=f) from None
         raise
+
+
+def _check_reader_options(cfg: RunConfig, file: str | None) -> None:
+    """Validate the readers' option mappings at load time, so mistakes surface before any work."""
+    from .io import readers
+    if cfg.inputs.gnss.format != "native":
+        readers.gnss_options_from_config(cfg.inputs.gnss.format, cfg.inputs.gnss.options, file=file)
+    elif cfg.inputs.gnss.options:
+        raise ConfigError("the native format takes no reader options", key_path="inputs.gnss.options")
+    for kind in ("imu", "mag"):
+        s = getattr(cfg.inputs, kind)
+        if s is not None and s.format == "csv":
+            from .io import csv_imu
+            fn = csv_imu.imu_mapping_from_config if kind == "imu" else csv_imu.mag_mapping_from_config
+            fn(s.mapping, f"inputs.{kind}.mapping", file)
 
 
 def resolved_mapping(cfg: RunConfig) -> dict:

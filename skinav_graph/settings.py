@@ -90,7 +90,13 @@ def _convert(tp, value, f, path: str, file):
         non_none = [a for a in args if a is not type(None)]
         if value is None:
             return None
-        return _convert(non_none[0], value, f, path, file)
+        first_error = None
+        for a in non_none:             # e.g. ``str | dict``: a preset name or a mapping
+            try:
+                return _convert(a, value, f, path, file)
+            except ConfigError as err:
+                first_error = first_error or err
+        raise first_error
     if dataclasses.is_dataclass(tp):
         return from_mapping(tp, value, path, file)
     if origin is tuple:

@@ -59,12 +59,11 @@ def write_solve_outputs(out_dir: str | Path, run, outputs: dict[str, SolverOutpu
         if metrics:
             (stage / "metrics.json").write_text(dumps_json(metrics), encoding="utf-8")
         (stage / "summary.json").write_text(dumps_json(summary(run, outputs, metrics)), encoding="utf-8")
-        if cfg.output.exports:
+        if cfg.output.export is not None:
             from . import export
-            final = list(outputs.values())[-1]
-            for kind in cfg.output.exports:
-                export.write_export(kind, stage / f"{final.final}.{kind if kind != 'csv' else 'export.csv'}",
-                                    final.trajectory, run)
+            first = list(outputs.values())[0]     # the first solver listed is the one exported
+            export.write_exports(stage / "export", first.final, first.trajectory, run.frame,
+                                 _epoch(run), cfg.output.export, run.gates)
         if cfg.output.report:
             from ..report import single
             single.write_report(stage, run, outputs, metrics)
@@ -75,6 +74,13 @@ def write_solve_outputs(out_dir: str | Path, run, outputs: dict[str, SolverOutpu
                 max_time_offset_s=cfg.evaluation.max_time_offset_s, interpolation=cfg.evaluation.interpolation))
         files = tuple(sorted(p.name for p in stage.iterdir()))
     return files
+
+
+def _epoch(run) -> float:
+    from ..errors import ConfigError
+    if run.epoch_gpst_unix_s is None:
+        raise ConfigError("exports need the absolute GPS time of run time 0", key_path="epoch_gpst_unix_s")
+    return run.epoch_gpst_unix_s
 
 
 def summary(run, outputs: dict[str, SolverOutput], metrics: dict) -> dict:
