@@ -1,0 +1,32 @@
+# Real data: handheld consumer-MEMS IMU + u-blox RTK GNSS while walking in tight turns (134 s, no magnetometer).
+# Source: rtklibexplorer/GNSS_IMU (BSD-3), data/walk_0827; see ../../shared/data/walk_rtklib/FORMAT.md.
+# Evaluated as the source does: 15 s GNSS outages from 25 s after the first fix, repeating every 45 s until 45 s
+# before the last fix; the RTK-fixed epochs withheld inside them are the position reference.
+name: walk_rtklib
+inputs:
+  gnss:
+    file: ../../shared/data/walk_rtklib/gnss_1730_sf.pos
+    format: rtklib_pos
+    # the file's heights are above the geoid (they equal the receiver's hMSL), not ellipsoidal
+    options: {geoid_separation_m: -21.387}
+  imu:
+    file: ../../shared/data/walk_rtklib/imu_1730_gpst_raw.csv
+    format: csv
+    mapping: {preset: gpst_unix_g_dps}
+mounting:
+  # IMU axes -> body forward-right-down (source config: imu_misalign rpy 180, 0, -90)
+  R_body_imu: [[0, -1, 0], [-1, 0, 0], [0, 0, -1]]
+  # antenna relative to the IMU: GNSS offset [0, 0, 0] minus IMU offset [0, 0.05, 0]
+  lever_arm_b_m: [0.0, -0.05, 0.0]
+sensors:
+  imu: {profile: consumer_mems}
+  gnss: {profile: rtk_fix}
+scenario:
+  use_magnetometer: false
+  outages:
+    - {start_s: 1756402264.749, duration_s: 15, relative_to: gpst}
+    - {start_s: 1756402309.749, duration_s: 15, relative_to: gpst}
+solve:
+  solvers: [graph_batch, graph_isam2, ekf_rts]
+output:
+  dir: ../out/walk_rtklib
