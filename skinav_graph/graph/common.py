@@ -105,7 +105,7 @@ def mag_blocks(model: GraphModel, st: KeyframeStates, k0: int = 0, k1: int | Non
     if not model.mag_blocks_possible:
         return None
     mo = piece_motion(model.kf, model.imu.specific_force_b, model.imu.angular_rate_b,
-                      st.accel_bias_b[:-1], st.gyro_bias_b[:-1], k0, k1)
+                      st.accel_bias_b[:-1], st.gyro_bias_b[:-1], k0, k1, rotation_only=True)
     return model.mag_average(mo, st.R_nb)
 
 

@@ -59,10 +59,10 @@ def interval_of_piece(kf: Keyframes) -> np.ndarray:
 
 
 def piece_motion(kf: Keyframes, specific_force_b: np.ndarray, angular_rate_b: np.ndarray,
-                 accel_bias_b: np.ndarray, gyro_bias_b: np.ndarray, i0: int = 0, i1: int | None = None
-                 ) -> PieceMotion:
+                 accel_bias_b: np.ndarray, gyro_bias_b: np.ndarray, i0: int = 0, i1: int | None = None,
+                 rotation_only: bool = False) -> PieceMotion:
     """Increments for the pieces of intervals i0 .. i1-1 (all by default); the biases are (K-1, 3), one per
-    keyframe interval, or (3,)."""
+    keyframe interval, or (3,). ``rotation_only`` skips the velocity and position increments (zeros)."""
     nint = len(kf) - 1
     i1 = nint if i1 is None else min(i1, nint)
     a, b = int(kf.piece_start[i0]), int(kf.piece_start[i1])
@@ -90,11 +90,12 @@ def piece_motion(kf: Keyframes, specific_force_b: np.ndarray, angular_rate_b: np
         idx = first[act] + m
         h = dt[idx]
         theta = w[idx] * h[:, None]
-        _, J, N = _coefficients(theta)
         R0 = cur_R[act]
         dR_start[idx] = R0
-        cur_p[act] += cur_v[act] * h[:, None] + np.einsum("kij,kjl,kl->ki", R0, N, f[idx]) * (h * h)[:, None]
-        cur_v[act] += np.einsum("kij,kjl,kl->ki", R0, J, f[idx]) * h[:, None]
+        if not rotation_only:
+            _, J, N = _coefficients(theta)
+            cur_p[act] += cur_v[act] * h[:, None] + np.einsum("kij,kjl,kl->ki", R0, N, f[idx]) * (h * h)[:, None]
+            cur_v[act] += np.einsum("kij,kjl,kl->ki", R0, J, f[idx]) * h[:, None]
         cur_R[act] = R0 @ exp_so3(theta)
         cur_t[act] += h
         dR[idx] = cur_R[act]

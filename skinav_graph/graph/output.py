@@ -81,15 +81,12 @@ def full_rate(model: GraphModel, st: KeyframeStates, cov_gtsam: np.ndarray | Non
     if cov_gtsam is not None:
         T = gtsam_to_nav(st.R_nb)
         P_kf = T @ cov_gtsam @ np.swapaxes(T, 1, 2)
-        P_piece = _propagate_cov(model, st, mo, P_kf)
         cov = np.empty((n, 9, 9))
-        cov[0] = P_kf[0, :9, :9]
-        cov[idx] = P_piece[sel, :9, :9]
         var_b = np.empty((n, 6))
+        cov[0] = P_kf[0, :9, :9]
         var_b[0] = np.diagonal(P_kf[0, 9:, 9:])
-        var_b[idx] = np.diagonal(P_piece[sel, 9:, 9:], axis1=1, axis2=2)
+        _propagate_cov(model, st, mo, P_kf, cov, var_b)
         sig_b = np.sqrt(np.maximum(var_b, 0.0))
-        cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
         # the vibration shakes velocity and attitude by a bounded amount the keyframe states do not follow
         cov[:, 3:6, 3:6] += np.diag(model.vib_sigma_v**2)
         cov[:, 6:9, 6:9] += np.diag(model.vib_sigma_theta**2)
@@ -97,25 +94,21 @@ def full_rate(model: GraphModel, st: KeyframeStates, cov_gtsam: np.ndarray | Non
                       accel_bias_b=ba, gyro_bias_b=bg, sigma_bias=sig_b)
 
 
-def _propagate_cov(model: GraphModel, st: KeyframeStates, mo, P_kf: np.ndarray) -> np.ndarray:
-    """(P, 15, 15) covariance at the end of every piece, propagated from the interval's keyframe."""
+def _propagate_cov(model: GraphModel, st: KeyframeStates, mo, P_kf: np.ndarray, cov: np.ndarray,
+                   var_b: np.ndarray) -> None:
+    """Covariance at every IMU sample after the first, propagated from its interval's keyframe with the
+    error-state model and the interval's IMU noise densities (those of the IMU factor), written into
+    ``cov`` (n, 9, 9, symmetrized) and ``var_b`` (n, 6)."""
     kf = model.kf
     nint = len(kf) - 1
     first = kf.piece_start[:nint]
     count = kf.piece_start[1:] - first
-    qa = model.accel_white_nd**2
-    qg = model.gyro_white_nd**2
-    # vibration: bounded variance over the time since the keyframe, added on top (not propagated)
-    va, vg = (np.zeros(len(mo.tau_s)),) * 2
-    if model.s.vibration_model == "band_limited":
-        va, vg = model.run.imu_model.vibration_increment_sigma(mo.tau_s)
-    elif model.s.vibration_model == "white":
-        qa, qg = model.accel_nd**2, model.gyro_nd**2
     qi = max(model.s.integration_sigma, 1e-9) ** 2
     qba = random_walk_density(model.accel_bias_sigma, model.accel_bias_tau) ** 2
     qbg = random_walk_density(model.gyro_bias_sigma, model.gyro_bias_tau) ** 2
-    out = np.empty((len(kf.piece_dt), 15, 15))
+    ends = kf.piece_end_is_sample
     cur = P_kf[:nint].copy()
+    eye3 = np.eye(3)
     for m in range(int(count.max()) if nint else 0):
         act = np.flatnonzero(count > m)
         idx = first[act] + m
@@ -123,21 +116,24 @@ def _propagate_cov(model: GraphModel, st: KeyframeStates, mo, P_kf: np.ndarray) 
         Rn = st.R_nb[act] @ mo.dR_start[idx]              # attitude at the start of the piece
         fn = np.einsum("kij,kj->ki", Rn, mo.f_b[idx])
         F = np.broadcast_to(np.eye(15), (act.size, 15, 15)).copy()
-        F[:, 0:3, 3:6] += np.eye(3) * h[:, None, None]
+        F[:, 0:3, 3:6] += eye3 * h[:, None, None]
         F[:, 3:6, 6:9] = -skew(fn) * h[:, None, None]
         F[:, 3:6, 9:12] = -Rn * h[:, None, None]
         F[:, 6:9, 12:15] = -Rn * h[:, None, None]
         Pm = F @ cur[act] @ np.swapaxes(F, 1, 2)
-        Pm[:, 0:3, 0:3] += np.eye(3) * (qi * h)[:, None, None]
-        Pm[:, 3:6, 3:6] += (Rn * qa[None, None, :]) @ np.swapaxes(Rn, 1, 2) * h[:, None, None]
-        Pm[:, 6:9, 6:9] += (Rn * qg[None, None, :]) @ np.swapaxes(Rn, 1, 2) * h[:, None, None]
+        qa = model._acc_var[act]
+        qg = model._gyr_var[act]
+        Pm[:, 0:3, 0:3] += eye3 * (qi * h)[:, None, None]
+        Pm[:, 3:6, 3:6] += (Rn * qa[:, None, :]) @ np.swapaxes(Rn, 1, 2) * h[:, None, None]
+        Pm[:, 6:9, 6:9] += (Rn * qg[:, None, :]) @ np.swapaxes(Rn, 1, 2) * h[:, None, None]
         Pm[:, 9:12, 9:12] += np.diag(qba)[None] * h[:, None, None]
         Pm[:, 12:15, 12:15] += np.diag(qbg)[None] * h[:, None, None]
         cur[act] = Pm
-        out[idx] = Pm
-        out[idx, 3:6, 3:6] += np.eye(3) * (va[idx] ** 2)[:, None, None]
-        out[idx, 6:9, 6:9] += np.eye(3) * (vg[idx] ** 2)[:, None, None]
-    return out
+        out = ends[idx]
+        j = kf.piece_sample[idx[out]]
+        P9 = Pm[out, :9, :9]
+        cov[j] = 0.5 * (P9 + np.swapaxes(P9, 1, 2))
+        var_b[j] = np.diagonal(Pm[out, 9:, 9:], axis1=1, axis2=2)
 
 
 # ---- post-fit residuals ------------------------------------------------------------------------------------
