@@ -114,19 +114,20 @@ def run_solvers(run: Run, names: tuple[str, ...], settings: dict, progress: Prog
     return outputs
 
 
-def evaluate_outputs(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfig) -> dict:
+def evaluate_solutions(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfig) -> dict:
+    """One :class:`~skinav_graph.evaluate.Evaluation` per named solution ({} without a reference): computed
+    once, their metrics go to metrics.json and their error series to the report."""
+    from .evaluate import evaluate_solutions as _evaluate
+    solutions = {name: traj for out in outputs.values() for name, traj in out.solutions.items()}
+    return _evaluate(run, solutions, estimate_boresight=cfg.evaluation.boresight,
+                     estimate_time_offset=cfg.evaluation.time_offset)
+
+
+def evaluate_outputs(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfig,
+                     evaluations: dict | None = None) -> dict:
     """metrics.json content: one entry per named solution, in the documented stable layout."""
-    if run.reference is None:
-        return {}
-    from .evaluate import evaluate
-    metrics = {}
-    for out in outputs.values():
-        for sol_name, traj in out.solutions.items():
-            ev = evaluate(traj, run.reference, motion_window=(run.motion_start_s, run.motion_end_s),
-                          windows=run.outages, estimate_boresight=cfg.evaluation.boresight,
-                          estimate_time_offset=cfg.evaluation.time_offset)
-            metrics[sol_name] = ev.metrics
-    return metrics
+    evs = evaluate_solutions(run, outputs, cfg) if evaluations is None else evaluations
+    return {name: ev.metrics for name, ev in evs.items()}
 
 
 @dataclass(frozen=True)
@@ -136,6 +137,7 @@ class SolveResult:
     metrics: dict
     out_dir: Path
     files: tuple[str, ...]
+    evaluations: dict = dataclasses.field(default_factory=dict)
 
 
 def _json_default(o):
@@ -177,10 +179,12 @@ def solve_config(config_path: str | Path, *, solvers: tuple[str, ...] | None = N
 
     run = prepare_run(load_run(cfg, config_path), cfg)
     outputs = run_solvers(run, names, settings, progress)
-    metrics = evaluate_outputs(run, outputs, cfg)
-    files = out_io.write_solve_outputs(out, run, outputs, metrics, resolved_yaml(cfg), cfg, progress=progress)
-    return SolveResult(run, outputs, metrics, out, files)
+    evaluations = evaluate_solutions(run, outputs, cfg)
+    metrics = evaluate_outputs(run, outputs, cfg, evaluations)
+    files = out_io.write_solve_outputs(out, run, outputs, metrics, resolved_yaml(cfg), cfg, progress=progress,
+                                       evaluations=evaluations)
+    return SolveResult(run, outputs, metrics, out, files, evaluations)
 
 
-__all__ = ["SOLVERS", "solve_config", "prepare_run", "run_solvers", "evaluate_outputs", "detect_motion",
-           "outage_windows", "SkinavError", "dumps_json"]
+__all__ = ["SOLVERS", "solve_config", "prepare_run", "run_solvers", "evaluate_solutions", "evaluate_outputs",
+           "detect_motion", "outage_windows", "SkinavError", "dumps_json"]

@@ -3,10 +3,11 @@ errors), with its consistency (NEES, normalized errors) from the solution's own 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Mapping
 
 import numpy as np
 
-from ..data import OutageWindow, Trajectory
+from ..data import OutageWindow, Run, Trajectory
 from ..errors import DataError
 from ..rotations import euler_from_R
 from . import align
@@ -129,3 +130,16 @@ def evaluate(solution: Trajectory, reference: Trajectory, *,
     metrics["window_s"] = [json_float(tw[0]), json_float(tw[-1])]
     in_window.setflags(write=False)
     return Evaluation(errors, in_window, metrics, R_ref_sol, offset, nees_values)
+
+
+def evaluate_solutions(run: Run, solutions: Mapping[str, Trajectory], *, estimate_boresight: bool = True,
+                       estimate_time_offset: bool = False) -> dict[str, Evaluation]:
+    """:func:`evaluate` of each named solution against ``run.reference`` over the run's motion window, with
+    maxima inside the run's outage windows; {} when the run has no reference. The pipeline computes these once:
+    metrics.json holds their ``metrics`` and the report plots their error series."""
+    if run.reference is None:
+        return {}
+    return {name: evaluate(traj, run.reference, motion_window=(run.motion_start_s, run.motion_end_s),
+                           windows=run.outages, estimate_boresight=estimate_boresight,
+                           estimate_time_offset=estimate_time_offset)
+            for name, traj in solutions.items()}

@@ -44,8 +44,9 @@ def format_innovations(inn: Innovations) -> str:
 
 
 def write_solve_outputs(out_dir: str | Path, run, outputs: dict[str, SolverOutput], metrics: dict,
-                        config_text: str, cfg, progress=None) -> tuple[str, ...]:
-    """Write every output of a solve into ``out_dir``; returns the file names written."""
+                        config_text: str, cfg, progress=None, evaluations: dict | None = None) -> tuple[str, ...]:
+    """Write every output of a solve into ``out_dir``; returns the file names written. ``evaluations`` (the
+    pipeline's, one per solution) spare the report from evaluating again."""
     from ..pipeline import dumps_json
     out_dir = Path(out_dir)
     with staged_directory(out_dir) as stage:
@@ -68,7 +69,7 @@ def write_solve_outputs(out_dir: str | Path, run, outputs: dict[str, SolverOutpu
                                     final.trajectory, run)
         if cfg.output.report:
             from ..report import single
-            single.write_report(stage, run, outputs, metrics)
+            single.write_report(stage, run, outputs, metrics, evaluations=evaluations)
         if cfg.output.rerun:
             from ..viz import recording
             recording.write_recording(stage / cfg.output.rerun, run, outputs, metrics)

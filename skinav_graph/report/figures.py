@@ -1,0 +1,577 @@
+"""The report's figures (the paper's Figs. 3–10 and the coaching views): pure plotting, no file I/O.
+
+Every function takes core data (Run, SolverOutputs, Evaluations, GateSplits) and returns a
+``matplotlib.figure.Figure`` built without pyplot (no global figure registry, no display, no backend
+switch: ``Figure.savefig`` renders with Agg). Functions raise :class:`~skinav_graph.errors.DataError` when
+what they plot is absent (no reference, no outage, no static phase...); :func:`skinav_graph.report.single`
+decides which apply to a run.
+
+Curves are thinned before plotting (``max_points``): noisy signals keep each bucket's minimum and maximum so
+that peaks survive, smooth ones a stride. Colours follow the order of the solutions; forward-filter
+solutions (names ending in ``_forward``) are dashed, the reference is black.
+
+Sign conventions are those of :mod:`skinav_graph.evaluate`: errors are solution minus reference, E/N/h,
+vE/vN/vD, roll/pitch/heading.
+"""
+from __future__ import annotations
+
+from typing import Iterable, Mapping
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ..data import OutageWindow, Run, Trajectory
+from ..errors import DataError
+from ..evaluate import ERROR_KEYS, ERROR_UNITS, Evaluation, GateSplits, course_kinematics
+from ..rotations import wrap_angle
+from ..solution import SolverOutput
+
+REFERENCE_COLOR = "black"
+_PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf", "#bcbd22")
+_OUTAGE_COLOR = "#f2c14e"
+_LABELS = {"e": "E", "n": "N", "h": "h", "ve": "vE", "vn": "vN", "vd": "vD", "roll": "roll", "pitch": "pitch",
+           "heading": "heading"}
+_AXES_NAMES = {"gnss_pos": ("N", "E", "D"), "gnss_vel": ("N", "E", "D"), "zupt": ("N", "E", "D"),
+               "mag": ("x", "y", "z")}
+_INNOVATION_UNITS = {"gnss_pos": "m", "gnss_vel": "m/s", "zupt": "m/s", "mag": "µT"}
+_INNOVATION_TITLES = {"gnss_pos": "GNSS position", "gnss_vel": "GNSS velocity", "mag": "magnetometer",
+                      "zupt": "zero-velocity"}
+
+
+# ---- helpers ---------------------------------------------------------------------------------------------------
+def _figure(rows: int, cols: int, width: float, height: float, *, sharex: bool | str = False,
+            left: float = 0.8, right: float = 0.2, bottom: float = 0.55, top: float = 0.6, hspace: float = 0.3,
+            wspace: float = 0.32):
+    """A figure with a grid of axes and fixed margins in inches: a layout engine (constrained, tight) would
+    double the rendering time, and the labels here are short and known."""
+    fig = Figure(figsize=(width, height))
+    fig.subplots_adjust(left=left / width, right=1.0 - right / width, bottom=bottom / height, top=1.0 - top / height,
+                        hspace=hspace, wspace=wspace)
+    axes = fig.subplots(rows, cols, sharex=sharex, squeeze=False)
+    return fig, axes
+
+
+def stride_index(n: int, max_points: int) -> np.ndarray:
+    """Every k-th index (and the last) so that about ``max_points`` remain."""
+    if n <= max_points:
+        return np.arange(n)
+    idx = np.arange(0, n, int(np.ceil(n / max_points)))
+    return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
+
+
+def envelope_index(y: np.ndarray, max_points: int) -> np.ndarray:
+    """Indices keeping the minimum and maximum of each of ``max_points // 2`` buckets, in time order: a
+    thinned noisy curve keeps its peaks (what the tables' maxima are taken from)."""
+    y = np.asarray(y, float)
+    n = len(y)
+    if n <= max_points:
+        return np.arange(n)
+    buckets = max(max_points // 2, 1)
+    size = int(np.ceil(n / buckets))
+    pad = buckets * size - n
+    yy = np.concatenate([y, np.full(pad, np.nan)]).reshape(buckets, size)
+    filled_lo = np.where(np.isnan(yy), np.inf, yy)
+    filled_hi = np.where(np.isnan(yy), -np.inf, yy)
+    base = np.arange(buckets) * size
+    idx = np.concatenate([base + filled_lo.argmin(axis=1), base + filled_hi.argmax(axis=1), [0, n - 1]])
+    return np.unique(idx[idx < n])
+
+
+def _break_wraps(y_deg: np.ndarray) -> np.ndarray:
+    """Wrapped angles with NaN where they jump by more than 180°, so no line crosses the plot at ±180°."""
+    y = np.asarray(y_deg, float).copy()
+    if len(y) > 1:
+        jump = np.abs(np.diff(y)) > 180.0
+        y = np.insert(y, np.flatnonzero(jump) + 1, np.nan)
+    return y
+
+
+def _break_wraps_t(t: np.ndarray, y_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    y = np.asarray(y_deg, float)
+    if len(y) < 2:
+        return t, y
+    jump = np.flatnonzero(np.abs(np.diff(y)) > 180.0) + 1
+    return np.insert(np.asarray(t, float), jump, np.nan), np.insert(y, jump, np.nan)
+
+
+def solution_styles(names: Iterable[str]) -> dict[str, dict]:
+    """Line style of each solution name: colour by order, dashed for forward filters."""
+    styles = {}
+    for i, name in enumerate(dict.fromkeys(names)):
+        styles[name] = {"color": _PALETTE[i % len(_PALETTE)], "ls": "--" if name.endswith("_forward") else "-"}
+    return styles
+
+
+def all_solutions(outputs: Mapping[str, SolverOutput]) -> dict[str, Trajectory]:
+    """Every named solution of every solver, in solver order."""
+    out: dict[str, Trajectory] = {}
+    for o in outputs.values():
+        out.update(o.solutions)
+    return out
+
+
+def _shade_outages(ax, outages: tuple[OutageWindow, ...], label: bool = False) -> None:
+    for i, w in enumerate(outages):
+        ax.axvspan(w.start_s, w.end_s, color=_OUTAGE_COLOR, alpha=0.3, lw=0,
+                   label="GNSS outage" if (label and i == 0) else None)
+
+
+def _motion_mask(run: Run, t: np.ndarray) -> np.ndarray:
+    t0 = -np.inf if run.motion_start_s is None else run.motion_start_s
+    t1 = np.inf if run.motion_end_s is None else run.motion_end_s
+    return (t >= t0) & (t <= t1)
+
+
+def _time_inside(t: np.ndarray, t_query: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    """(len(t),) bool: t matches one of t_query within tol."""
+    q = np.sort(np.asarray(t_query, float))
+    if len(q) == 0:
+        return np.zeros(len(t), bool)
+    k = np.clip(np.searchsorted(q, t), 1, len(q) - 1) if len(q) > 1 else np.zeros(len(t), int)
+    near = np.minimum(np.abs(q[k] - t), np.abs(q[np.maximum(k - 1, 0)] - t))
+    return near <= tol
+
+
+def rejected_fix_mask(run: Run, outputs: Mapping[str, SolverOutput]) -> np.ndarray:
+    """(len(run.gnss),) bool: fixes some solver's gate rejected (from its gnss_pos innovations)."""
+    t_rej = [inn.t_s[~inn.accepted] for o in outputs.values() for inn in o.innovations
+             if inn.kind == "gnss_pos" and (~inn.accepted).any()]
+    if not t_rej:
+        return np.zeros(len(run.gnss), bool)
+    return _time_inside(run.gnss.t_s, np.concatenate(t_rej))
+
+
+def _legend(ax, **kw) -> None:
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(fontsize="small", **kw)
+
+
+# ---- Fig. 3: course map ----------------------------------------------------------------------------------------
+def course_map(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: int = 2000,
+               zoom_on_outage: bool = True) -> Figure:
+    """E–N map: gates (labelled), GNSS fixes used / rejected by gating / withheld inside an outage, the outage
+    stretches of the path highlighted, the reference and every solution's path. With an outage, a second
+    panel zooms on the first one (the paper's Fig. 3)."""
+    sols = all_solutions(outputs)
+    styles = solution_styles(sols)
+    path = run.reference if run.reference is not None else (next(iter(sols.values())) if sols else None)
+    zoom = zoom_on_outage and bool(run.outages) and path is not None
+    fig, axes = _figure(1, 2 if zoom else 1, 13.0 if zoom else 8.0, 6.5)
+    panels = [axes[0, 0]] + ([axes[0, 1]] if zoom else [])
+    g = run.gnss_pos_n
+    rejected = rejected_fix_mask(run, outputs)
+    withheld = None if run.gnss_withheld is None else run.gnss_withheld.pos_n(run.frame)
+    for pi, ax in enumerate(panels):
+        if path is not None:
+            for i, w in enumerate(run.outages):
+                m = w.contains(path.t_s)
+                ax.plot(path.pos_n[m, 1], path.pos_n[m, 0], color=_OUTAGE_COLOR, lw=9, alpha=0.6,
+                        solid_capstyle="round", label="GNSS outage" if i == 0 else None, zorder=1)
+        if run.reference is not None:
+            k = stride_index(len(run.reference), max_points)
+            ax.plot(run.reference.pos_n[k, 1], run.reference.pos_n[k, 0], color=REFERENCE_COLOR, lw=1.0,
+                    label="reference", zorder=3)
+        for name, traj in sols.items():
+            k = stride_index(len(traj), max_points)
+            ax.plot(traj.pos_n[k, 1], traj.pos_n[k, 0], lw=1.0, label=name, zorder=4, **styles[name])
+        ax.plot(g[~rejected, 1], g[~rejected, 0], ".", color="0.45", ms=3, label="GNSS fix used", zorder=2)
+        if rejected.any():
+            ax.plot(g[rejected, 1], g[rejected, 0], "x", color="red", ms=7, mew=1.5,
+                    label="GNSS fix rejected by the gate", zorder=5)
+        if withheld is not None:
+            ax.plot(withheld[:, 1], withheld[:, 0], "o", mfc="none", mec="#b8860b", ms=5,
+                    label="GNSS fix withheld (outage)", zorder=5)
+        if run.gates is not None:
+            gp = run.gates.pos_n
+            ax.plot(gp[:, 1], gp[:, 0], "^", color="#2e8b57", ms=6, label="gates", zorder=6)
+            every = max(1, len(gp) // 25) if pi == 0 else 1
+            for j, (nm, p) in enumerate(zip(run.gates.names, gp)):
+                if j % every == 0:
+                    ax.annotate(nm, (p[1], p[0]), xytext=(3, 3), textcoords="offset points", fontsize=7,
+                                color="#2e8b57", annotation_clip=True)
+        ax.set_xlabel("E [m]")
+        ax.set_ylabel("N [m]")
+        ax.set_aspect("equal", adjustable="datalim" if pi == 0 else "box")
+        ax.grid(True, lw=0.3)
+    panels[0].set_title(f"{run.name}: course (E–N)")
+    _legend(panels[0], loc="best")
+    if zoom:
+        w = run.outages[0]
+        m = (path.t_s >= w.start_s - 3.0) & (path.t_s <= w.end_s + 3.0)
+        e, nn = path.pos_n[m, 1], path.pos_n[m, 0]
+        pad = 0.1 * max(np.ptp(e), np.ptp(nn), 5.0)
+        panels[1].set_xlim(e.min() - pad, e.max() + pad)
+        panels[1].set_ylim(nn.min() - pad, nn.max() + pad)
+        panels[1].set_title(f"first outage {w.start_s:.1f}–{w.end_s:.1f} s ({w.duration_s:g} s)")
+    return fig
+
+
+# ---- error curves ---------------------------------------------------------------------------------------------
+def error_curves(run: Run, evaluations: Mapping[str, Evaluation], *, keys: tuple[str, ...] = ERROR_KEYS,
+                 sigma_scale: float = 3.0, max_points: int = 1200, window: tuple[float, float] | None = None,
+                 title: str | None = None) -> Figure:
+    """Errors (solution − reference) per key against time with ±``sigma_scale``·σ bands from each solution's
+    covariance, every solution together (forward and smoothed), outage windows shaded. Without ``window`` the
+    scored samples (the motion window) are drawn, else the samples inside ``window``."""
+    if not evaluations:
+        raise DataError("error curves need at least one evaluation (a run with a reference)")
+    styles = solution_styles(evaluations)
+    cols = 3 if len(keys) % 3 == 0 else len(keys)
+    rows = int(np.ceil(len(keys) / cols))
+    fig, axes = _figure(rows, cols, 13.0, 2.6 * rows + 0.6, sharex=True)
+    for i, key in enumerate(keys):
+        ax = axes[i // cols, i % cols]
+        j = ERROR_KEYS.index(key)
+        for name, ev in evaluations.items():
+            es = ev.errors
+            m = ev.in_window if window is None else (es.t_s >= window[0]) & (es.t_s <= window[1])
+            t, y = es.t_s[m], es.values[m, j]
+            if len(t) == 0:
+                continue
+            st = styles[name]
+            if es.sigma is not None:
+                k = stride_index(len(t), max_points)
+                s = sigma_scale * es.sigma[m, j][k]
+                ax.fill_between(t[k], -s, s, color=st["color"], alpha=0.12, lw=0)
+            k = envelope_index(y, max_points)
+            ax.plot(t[k], y[k], lw=0.9, label=name, **st)
+        _shade_outages(ax, run.outages, label=(i == 0))
+        ax.axhline(0.0, color="0.5", lw=0.5)
+        ax.set_ylabel(f"{_LABELS[key]} [{ERROR_UNITS[j]}]")
+        ax.grid(True, lw=0.3)
+        if window is not None:
+            ax.set_xlim(*window)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    _legend(axes[0, 0], loc="upper left")
+    fig.suptitle(title or f"{run.name}: errors (solution − reference) with ±{sigma_scale:g}σ")
+    return fig
+
+
+def outage_errors(run: Run, evaluations: Mapping[str, Evaluation], *, outage: OutageWindow | None = None,
+                  keys: tuple[str, ...] = ("e", "n", "h", "roll", "pitch", "heading"), sigma_scale: float = 3.0,
+                  before_s: float | None = None, after_s: float | None = None) -> Figure:
+    """Errors through one GNSS outage (default: the first), zoomed on it, forward and smoothed solutions
+    together: position (how far the gap is bridged) and attitude (the paper's Figs. 7–8)."""
+    if outage is None:
+        if not run.outages:
+            raise DataError("the run has no GNSS outage window")
+        outage = run.outages[0]
+    d = outage.duration_s
+    before = max(5.0, 0.5 * d) if before_s is None else before_s
+    after = max(10.0, d) if after_s is None else after_s
+    return error_curves(run, evaluations, keys=keys, sigma_scale=sigma_scale,
+                        window=(outage.start_s - before, outage.end_s + after),
+                        title=f"{run.name}: errors through the {d:g} s GNSS outage at "
+                              f"{outage.start_s:.1f} s (±{sigma_scale:g}σ)")
+
+
+# ---- Figs. 4–5: innovations -----------------------------------------------------------------------------------
+def innovations_figure(run: Run, outputs: Mapping[str, SolverOutput], kind: str, *, max_points: int = 1500) -> Figure:
+    """Innovations (filters) or post-fit residuals (smoothers) of one measurement kind per axis, every solver
+    that reports them, with ±σ; rejected measurements marked (the paper's Figs. 4–5)."""
+    have = {s: o.innovations_of(kind) for s, o in outputs.items() if o.innovations_of(kind) is not None}
+    have = {s: inn for s, inn in have.items() if len(inn)}
+    if not have:
+        raise DataError(f"no solver reports {kind} innovations")
+    k_axes = max(inn.residual.shape[1] for inn in have.values())
+    names = _AXES_NAMES.get(kind, tuple(str(i) for i in range(k_axes)))
+    unit = _INNOVATION_UNITS.get(kind, "")
+    styles = solution_styles(have)
+    fig, axes = _figure(k_axes, 1, 12.0, 2.2 * k_axes + 0.8, sharex=True)
+    for a in range(k_axes):
+        ax = axes[a, 0]
+        for solver, inn in have.items():
+            if a >= inn.residual.shape[1]:
+                continue
+            st = styles[solver]
+            acc = inn.accepted
+            k = stride_index(len(inn), max_points)
+            ka = k[acc[k]]
+            ax.plot(inn.t_s[ka], inn.residual[ka, a], ".", ms=2.5, color=st["color"], label=f"{solver}")
+            ax.plot(inn.t_s[k], inn.sigma[k, a], color=st["color"], lw=0.7, alpha=0.8,
+                    label=f"{solver} ±σ" if a == 0 else None)
+            ax.plot(inn.t_s[k], -inn.sigma[k, a], color=st["color"], lw=0.7, alpha=0.8)
+            if (~acc).any():
+                ax.plot(inn.t_s[~acc], inn.residual[~acc, a], "x", color="red", ms=7, mew=1.5,
+                        label="rejected" if (a == 0 and solver == next(iter(have))) else None)
+        _shade_outages(ax, run.outages)
+        ax.axhline(0.0, color="0.5", lw=0.5)
+        ax.set_ylabel(f"{names[a] if a < len(names) else a} [{unit}]")
+        ax.grid(True, lw=0.3)
+        # rejected outliers can be far off: keep the accepted ones readable
+        acc_vals = np.concatenate([np.abs(inn.residual[inn.accepted, a]) for inn in have.values()
+                                   if a < inn.residual.shape[1]] + [np.zeros(1)])
+        sig_vals = np.concatenate([inn.sigma[:, a] for inn in have.values() if a < inn.sigma.shape[1]] + [np.zeros(1)])
+        lim = 1.15 * max(np.nanmax(acc_vals), np.nanmax(sig_vals), 1e-6)
+        ax.set_ylim(-lim, lim)
+    axes[-1, 0].set_xlabel("time [s]")
+    _legend(axes[0, 0], loc="upper right", ncol=3)
+    fig.suptitle(f"{run.name}: {_INNOVATION_TITLES.get(kind, kind)} innovations / residuals "
+                 f"(measured − predicted; rejected: red ×, beyond the axis if large)")
+    return fig
+
+
+# ---- Fig. 6: attitude ------------------------------------------------------------------------------------------
+def gnss_course_deg(run: Run, min_speed_mps: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """(t_s, azimuth of travel in degrees) from the GNSS velocities (or, without velocities, from consecutive
+    positions), where the horizontal speed exceeds ``min_speed_mps``."""
+    g = run.gnss
+    if g.vel_n is not None and g.has_velocity.any():
+        ok = g.has_velocity
+        t, v = g.t_s[ok], g.vel_n[ok]
+    else:
+        p = run.gnss_pos_n
+        if len(p) < 2:
+            return np.zeros(0), np.zeros(0)
+        t = 0.5 * (g.t_s[1:] + g.t_s[:-1])
+        v = np.diff(p, axis=0) / np.diff(g.t_s)[:, None]
+    fast = np.hypot(v[:, 0], v[:, 1]) > min_speed_mps
+    return t[fast], np.degrees(np.arctan2(v[fast, 1], v[fast, 0]))
+
+
+def attitude_figure(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: int = 1500,
+                    motion_only: bool = True) -> Figure:
+    """Roll, pitch and heading of the reference and the solutions over the run, with the GNSS-derived course
+    azimuth beside the heading (the paper's Fig. 6: an indication only — the IMU's heading is where the
+    torso points, the azimuth where the skier travels)."""
+    sols = all_solutions(outputs)
+    styles = solution_styles(sols)
+    fig, axes = _figure(3, 1, 12.0, 8.0, sharex=True)
+    curves = ([("reference", run.reference, {"color": REFERENCE_COLOR, "ls": "-"})] if run.reference is not None else [])
+    curves += [(n, tr, styles[n]) for n, tr in sols.items()]
+    for name, traj, st in curves:
+        m = _motion_mask(run, traj.t_s) if motion_only else np.ones(len(traj), bool)
+        idx = np.flatnonzero(m)
+        idx = idx[stride_index(len(idx), max_points)]
+        eul = np.degrees(traj.euler_rad[idx])
+        for a in range(3):
+            t, y = (traj.t_s[idx], eul[:, a]) if a < 2 else _break_wraps_t(traj.t_s[idx], eul[:, 2])
+            axes[a, 0].plot(t, y, lw=1.2 if name == "reference" else 0.9, label=name, **st)
+    tc, az = gnss_course_deg(run)
+    if motion_only and len(tc):
+        keep = _motion_mask(run, tc)
+        tc, az = tc[keep], az[keep]
+    if len(tc):
+        axes[2, 0].plot(tc, az, ".", color="#ff7f0e", ms=4, label="GNSS course azimuth")
+    for a, lab in enumerate(("roll", "pitch", "heading")):
+        _shade_outages(axes[a, 0], run.outages, label=(a == 0))
+        axes[a, 0].set_ylabel(f"{lab} [deg]")
+        axes[a, 0].grid(True, lw=0.3)
+    axes[2, 0].set_ylim(-180, 180)
+    axes[2, 0].set_yticks(np.arange(-180, 181, 90))
+    axes[2, 0].set_xlabel("time [s]")
+    _legend(axes[0, 0], loc="upper right", ncol=2)
+    _legend(axes[2, 0], loc="upper right")
+    fig.suptitle(f"{run.name}: attitude{' during the motion' if motion_only else ''}")
+    return fig
+
+
+# ---- Fig. 9: static gyro ---------------------------------------------------------------------------------------
+def moving_average(y: np.ndarray, size: int) -> np.ndarray:
+    """Centred moving average along axis 0 (edges: the window shrinks onto the data), a low-pass filter."""
+    from scipy.ndimage import uniform_filter1d
+    return uniform_filter1d(np.asarray(y, float), size=max(int(size), 1), axis=0, mode="nearest")
+
+
+def static_gyro_figure(run: Run, outputs: Mapping[str, SolverOutput], *, lowpass_window_s: float = 10.0,
+                       max_points: int = 1500) -> Figure:
+    """Gyro signals over the static phase before the motion (z first, the paper's Fig. 9), raw and low-pass
+    filtered (centred moving average over ``lowpass_window_s``), with every solution's gyro-bias estimate and
+    the true bias when the reference has one. The
+    Earth rate seen by the resting IMU (≈ 0.004 °/s, from the reference or final attitude) is removed from
+    the signal so that what remains is the bias the solvers estimate."""
+    imu = run.imu_b
+    if run.motion_start_s is None:
+        raise DataError("the static phase is unknown (no motion start)")
+    static = imu.t_s < run.motion_start_s
+    if static.sum() < 20:
+        raise DataError(f"only {int(static.sum())} IMU samples before the motion start")
+    t = imu.t_s[static]
+    sols = {n: tr for n, tr in all_solutions(outputs).items() if tr.gyro_bias_b is not None}
+    att_src = run.reference if run.reference is not None else (
+        next(iter(outputs.values())).trajectory if outputs else None)
+    w = imu.angular_rate_b[static].copy()
+    earth_note = ""
+    if att_src is not None and att_src.t_s[0] <= t[-1]:
+        k = np.clip(np.searchsorted(att_src.t_s, t), 0, len(att_src) - 1)
+        w -= np.einsum("nji,j->ni", att_src.R_nb[k], run.frame.earth_rate_n)
+        earth_note = " − Earth rate"
+    rate = 1.0 / float(np.median(np.diff(t))) if len(t) > 1 else 100.0
+    w_lp = moving_average(w, min(round(lowpass_window_s * rate), len(t)))
+    styles = solution_styles(sols)
+    fig, axes = _figure(3, 1, 12.0, 8.0, sharex=True)
+    for row, a in enumerate((2, 0, 1)):
+        ax = axes[row, 0]
+        k = envelope_index(w[:, a], max_points)
+        ax.plot(t[k], np.degrees(w[k, a]), color="0.7", lw=0.5, label=f"raw{earth_note}")
+        ks = stride_index(len(t), max_points)
+        ax.plot(t[ks], np.degrees(w_lp[ks, a]), color="#1f77b4", lw=1.5,
+                label=f"{lowpass_window_s:g} s moving average{earth_note}")
+        for name, tr in sols.items():
+            m = tr.t_s <= t[-1]
+            if m.any():
+                kk = np.flatnonzero(m)[stride_index(int(m.sum()), max_points)]
+                ax.plot(tr.t_s[kk], np.degrees(tr.gyro_bias_b[kk, a]), lw=1.2, label=f"{name} bias estimate",
+                        color=styles[name]["color"], ls="-." if styles[name]["ls"] == "--" else "-")
+        if run.reference is not None and run.reference.gyro_bias_b is not None:
+            m = run.reference.t_s <= t[-1]
+            kk = np.flatnonzero(m)[stride_index(int(m.sum()), max_points)]
+            ax.plot(run.reference.t_s[kk], np.degrees(run.reference.gyro_bias_b[kk, a]), color=REFERENCE_COLOR,
+                    ls="--", lw=1.2, label="true bias")
+        spread = np.degrees(np.std(w_lp[:, a]) + 3 * np.std(w[:, a] - w_lp[:, a]))
+        centre = np.degrees(np.median(w_lp[:, a]))
+        ax.set_ylim(centre - max(spread, 0.05), centre + max(spread, 0.05))
+        ax.set_ylabel(f"gyro {'xyz'[a]} [°/s]")
+        ax.grid(True, lw=0.3)
+        _legend(ax, loc="upper right", ncol=3)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(f"{run.name}: gyro signals in the static phase ({t[-1] - t[0]:.0f} s) and bias estimates")
+    return fig
+
+
+# ---- Fig. 10: biases -------------------------------------------------------------------------------------------
+def bias_figure(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: int = 600) -> Figure:
+    """Accelerometer and gyro bias estimates of every solution over time with ±σ, true biases dashed when the
+    reference has them (the paper's Fig. 10)."""
+    sols = {n: tr for n, tr in all_solutions(outputs).items()
+            if tr.accel_bias_b is not None or tr.gyro_bias_b is not None}
+    ref = run.reference
+    has_true = ref is not None and (ref.accel_bias_b is not None or ref.gyro_bias_b is not None)
+    if not sols and not has_true:
+        raise DataError("no solution estimates biases and the reference has none")
+    styles = solution_styles(sols)
+    fig, axes = _figure(2, 3, 13.0, 6.5, sharex=True)
+    for row, (attr, scale, unit, s0) in enumerate((("accel_bias_b", 1.0, "m/s²", 0), ("gyro_bias_b", np.degrees(1.0), "°/s", 3))):
+        for a in range(3):
+            ax = axes[row, a]
+            for name, tr in sols.items():
+                b = getattr(tr, attr)
+                if b is None:
+                    continue
+                k = stride_index(len(tr), max_points)
+                st = styles[name]
+                if tr.sigma_bias is not None:
+                    s = tr.sigma_bias[k, s0 + a] * scale
+                    ax.fill_between(tr.t_s[k], b[k, a] * scale - s, b[k, a] * scale + s, color=st["color"],
+                                    alpha=0.15, lw=0)
+                ax.plot(tr.t_s[k], b[k, a] * scale, lw=1.0, label=name, **st)
+            if ref is not None and getattr(ref, attr) is not None:
+                k = stride_index(len(ref), max_points)
+                ax.plot(ref.t_s[k], getattr(ref, attr)[k, a] * scale, color=REFERENCE_COLOR, ls="--", lw=1.0,
+                        label="true")
+            if run.motion_start_s is not None:
+                ax.axvline(run.motion_start_s, color="0.4", lw=0.7, ls=":")
+            _shade_outages(ax, run.outages)
+            ax.set_title(f"{'accelerometer' if row == 0 else 'gyro'} {'xyz'[a]}", fontsize="medium")
+            ax.set_ylabel(f"[{unit}]")
+            ax.grid(True, lw=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    _legend(axes[0, 0], loc="best")
+    fig.suptitle(f"{run.name}: bias estimates with ±σ (dotted line: motion start)")
+    return fig
+
+
+# ---- coaching views: speed along the course, gate splits --------------------------------------------------------
+def _motion_trajectory(run: Run, traj: Trajectory) -> Trajectory:
+    m = _motion_mask(run, traj.t_s)
+    if m.sum() < 3:
+        raise DataError("fewer than 3 samples inside the motion window")
+    return Trajectory(traj.t_s[m], traj.pos_n[m], traj.vel_n[m], traj.quat_nb_wxyz[m])
+
+
+def speed_figure(run: Run, outputs: Mapping[str, SolverOutput], *, splits: Mapping[str, GateSplits] | None = None,
+                 max_points: int = 1500) -> Figure:
+    """Speed against the distance along the course (motion part) for the reference and every solution, and
+    the speed difference to the reference; gate crossings of the reference (or the first trajectory) as
+    vertical lines."""
+    sols = all_solutions(outputs)
+    styles = solution_styles(sols)
+    curves = ([("reference", run.reference, {"color": REFERENCE_COLOR, "ls": "-"})] if run.reference is not None else [])
+    curves += [(n, tr, styles[n]) for n, tr in sols.items()]
+    if not curves:
+        raise DataError("nothing to plot: no reference and no solution")
+    with_diff = run.reference is not None and bool(sols)
+    fig, axes = _figure(2 if with_diff else 1, 1, 12.0, 7.0 if with_diff else 4.5, sharex=True)
+    kin = {}
+    for name, traj, st in curves:
+        ck = course_kinematics(_motion_trajectory(run, traj))
+        kin[name] = ck
+        k = stride_index(len(ck.t_s), max_points)
+        axes[0, 0].plot(ck.distance_m[k], ck.speed_mps[k] * 3.6, lw=1.2 if name == "reference" else 0.9,
+                        label=name, **st)
+    base_name = curves[0][0]
+    base = kin[base_name]
+    if with_diff:
+        for name, traj, st in curves[1:]:
+            ck = kin[name]
+            # compare at equal times, plotted at the reference's distance
+            d_ref = np.interp(ck.t_s, base.t_s, base.distance_m)
+            dv = ck.speed_mps - np.interp(ck.t_s, base.t_s, base.speed_mps)
+            k = envelope_index(dv, max_points)
+            axes[1, 0].plot(d_ref[k], dv[k] * 3.6, lw=0.8, label=name, **st)
+        axes[1, 0].axhline(0.0, color="0.5", lw=0.5)
+        axes[1, 0].set_ylabel("speed − reference [km/h]")
+        axes[1, 0].grid(True, lw=0.3)
+    if splits and base_name in splits:
+        tc = splits[base_name].t_s
+        ok = np.isfinite(tc)
+        for ax in axes[:, 0]:
+            for d in np.interp(tc[ok], base.t_s, base.distance_m):
+                ax.axvline(d, color="#2e8b57", lw=0.5, alpha=0.6)
+    axes[0, 0].set_ylabel("speed [km/h]")
+    axes[0, 0].grid(True, lw=0.3)
+    axes[-1, 0].set_xlabel(f"distance along the course [m] ({base_name})")
+    _legend(axes[0, 0], loc="lower center", ncol=4)
+    fig.suptitle(f"{run.name}: speed along the course" + (" (green: gate crossings)" if splits else ""))
+    return fig
+
+
+def gate_splits_figure(run: Run, splits: Mapping[str, GateSplits]) -> Figure:
+    """Speed at each gate per trajectory (bars), and the split-time difference to the reference (or the
+    section times without a reference)."""
+    if not splits:
+        raise DataError("no gate splits")
+    names = list(splits)
+    first = splits[names[0]]
+    G = len(first.names)
+    has_ref = "reference" in splits
+    styles = {"reference": {"color": REFERENCE_COLOR}, **{n: {"color": s["color"]} for n, s in
+                                                           solution_styles([n for n in names if n != "reference"]).items()}}
+    fig, axes = _figure(2, 1, max(8.0, min(16.0, 0.45 * G + 4)), 7.0, sharex=True)
+    x = np.arange(G)
+    width = 0.8 / len(names)
+    for n in names:
+        axes[0, 0].plot(x, splits[n].speed_mps * 3.6, "o-" if n == "reference" else ".-", lw=0.8, label=n,
+                        color=styles[n]["color"], ms=6 if n == "reference" else 5)
+    axes[0, 0].set_ylabel("speed at the gate [km/h]")
+    # bars as thick vertical lines: one collection per trajectory instead of a patch per bar
+    bar_lw = max(2.0, min(14.0, 0.7 * fig.get_figwidth() * 72 / (G * max(len(names), 1))))
+    if has_ref:
+        others = [n for n in names if n != "reference"]
+        w2 = 0.8 / max(len(others), 1)
+        for i, n in enumerate(others):
+            diff = (splits[n].split_s - splits["reference"].split_s) * 1000.0
+            axes[1, 0].vlines(x + (i - (len(others) - 1) / 2) * w2, 0.0, np.nan_to_num(diff), lw=bar_lw, label=n,
+                              color=styles[n]["color"])
+        axes[1, 0].set_ylabel("split time − reference [ms]")
+        axes[1, 0].axhline(0.0, color="0.5", lw=0.5)
+    else:
+        for i, n in enumerate(names):
+            axes[1, 0].vlines(x + (i - (len(names) - 1) / 2) * width, 0.0, np.nan_to_num(splits[n].section_s),
+                              lw=bar_lw, label=n, color=styles[n]["color"])
+        axes[1, 0].set_ylabel("section time [s]")
+    for ax in axes[:, 0]:
+        ax.grid(True, axis="y", lw=0.3)
+    axes[1, 0].set_xticks(x)
+    axes[1, 0].set_xticklabels(first.names, rotation=90 if G > 20 else 0, fontsize="small")
+    _legend(axes[0, 0], loc="lower right", ncol=4)
+    fig.suptitle(f"{run.name}: gate splits")
+    return fig
+
+
+__all__ = ["course_map", "error_curves", "outage_errors", "innovations_figure", "attitude_figure",
+           "static_gyro_figure", "bias_figure", "speed_figure", "gate_splits_figure", "gnss_course_deg",
+           "rejected_fix_mask", "solution_styles", "all_solutions", "stride_index", "envelope_index"]

@@ -1,0 +1,158 @@
+"""The single-run report: self-contained files, every figure for runs with and without magnetometer, outages,
+reference, gates and GNSS velocities, numbers that are the metrics, and the figure helpers."""
+from __future__ import annotations
+
+import base64
+import re
+
+import numpy as np
+import pytest
+
+from report_cases import make_outputs, make_run
+from skinav_graph.config import config_from_dict
+from skinav_graph.errors import DataError
+from skinav_graph.evaluate import evaluate_solutions
+from skinav_graph.io.outputs import write_solve_outputs
+from skinav_graph.report import figures as F
+from skinav_graph.report import single
+from skinav_graph.report.document import fmt
+
+SHORT = dict(static_s=15.0, motion_s=30.0, end_s=3.0)
+
+
+def _evaluations(run, outputs):
+    return evaluate_solutions(run, F.all_solutions(outputs), estimate_boresight=False)
+
+
+def _figure_names(doc):
+    return [b.name for b in doc.figures]
+
+
+def test_solve_folder_report_is_self_contained_and_carries_the_metrics(tmp_path):
+    run = make_run(**SHORT)
+    outputs = make_outputs(run)
+    evs = _evaluations(run, outputs)
+    metrics = {n: e.metrics for n, e in evs.items()}
+    cfg = config_from_dict({"name": run.name, "inputs": {"imu": {"file": "imu.csv"}, "gnss": {"file": "gnss.csv"}}})
+    files = write_solve_outputs(tmp_path / "out", run, outputs, metrics, "# cfg\n", cfg, evaluations=evs)
+    assert {"report.html", "report.md", single.FIGURE_DIR, "metrics.json"} <= set(files)
+    out = tmp_path / "out"
+    html = (out / "report.html").read_text(encoding="utf-8")
+    md = (out / "report.md").read_text(encoding="utf-8")
+    pngs = sorted(p.name for p in (out / single.FIGURE_DIR).iterdir())
+    assert {"course_map.png", "errors.png", "outage_errors.png", "innovations_gnss_pos.png",
+            "innovations_gnss_vel.png", "innovations_mag.png", "attitude.png", "static_gyro.png", "biases.png",
+            "speed.png", "gate_splits.png"} == set(pngs)
+    # self-contained: every src is an embedded PNG, no links, scripts or stylesheets from elsewhere
+    srcs = re.findall(r'src="([^"]*)"', html)
+    assert len(srcs) == len(pngs)
+    assert all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert base64.b64decode(srcs[0].split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "href=" not in html and "<script" not in html and "<link" not in html and "url(" not in html
+    # the Markdown points at the PNG files that exist
+    md_imgs = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert sorted(p.split("/")[-1] for p in md_imgs) == pngs
+    assert all(p.startswith(single.FIGURE_DIR + "/") for p in md_imgs)
+    # the tables show the metrics (RMS, maxima, outage maxima), the solver info and the gate splits
+    for doc_text in (html, md):
+        assert fmt(metrics["ekf_rts"]["rms"]["e"]) in doc_text
+        assert fmt(metrics["ekf_forward"]["outage_max"]["h"]) in doc_text
+        assert fmt(metrics["graph_batch"]["max"]["heading"]) in doc_text
+        assert "Gate splits" in doc_text and "G1" in doc_text
+        assert "alignment.method" in doc_text and "static_mag" in doc_text     # SolverOutput.info
+        assert "No reference trajectory" not in doc_text
+
+
+@pytest.mark.parametrize("case", [
+    dict(with_mag=False, outages=(), with_gates=False),
+    dict(with_reference=False, gnss_velocity=False, outages=((5.0, 5.0), (18.0, 4.0))),
+])
+def test_every_applicable_figure_renders(case):
+    run = make_run(**SHORT, **case)
+    outputs = make_outputs(run)
+    evs = _evaluations(run, outputs)
+    doc = single.build_report(run, outputs, {n: e.metrics for n, e in evs.items()}, evaluations=evs)
+    names = _figure_names(doc)
+    assert ("errors" in names) == (run.reference is not None)
+    assert ("outage_errors" in names) == (run.reference is not None and bool(run.outages))
+    assert ("innovations_mag" in names) == (run.mag is not None)
+    assert ("innovations_gnss_vel" in names) == (run.gnss.vel_n is not None)
+    assert ("gate_splits" in names) == (run.gates is not None)
+    for always in ("course_map", "innovations_gnss_pos", "attitude", "static_gyro", "biases", "speed"):
+        assert always in names
+    assert all(b.png[:4] == b"\x89PNG" and len(b.png) > 5000 for b in doc.figures)
+    md = doc.to_markdown(single.FIGURE_DIR)
+    if run.reference is None:
+        assert "No reference trajectory is available" in md
+        assert "RMS" not in md.split("## Figures")[0].split("## Errors against the reference")[1]
+    else:
+        assert "| ekf_rts |" in md
+
+
+def test_tables_and_figures_without_covariance_biases_or_innovations(monkeypatch):
+    run = make_run(**SHORT)
+    outputs = make_outputs(run, with_cov=False, with_biases=False)
+    outputs = {k: type(o)(o.solver, o.solutions, o.final, (), o.timings_s, {}) for k, o in outputs.items()}
+    evs = _evaluations(run, outputs)
+    F.error_curves(run, evs)                     # no σ bands
+    F.bias_figure(run, outputs)                  # the reference's true biases only
+    F.static_gyro_figure(run, outputs)
+    with pytest.raises(DataError, match="no solution estimates biases"):
+        F.bias_figure(run.replace(reference=None), outputs)
+    monkeypatch.setattr(single, "_add_figures", lambda *a: None)
+    md = single.build_report(run, outputs, {n: e.metrics for n, e in evs.items()},
+                             evaluations=evs).to_markdown(single.FIGURE_DIR)
+    assert "| ekf_rts | – | – |" in md     # norm_rms and NEES are undefined without covariance
+
+
+def test_given_evaluations_are_not_recomputed(monkeypatch):
+    run = make_run(**SHORT, outages=())
+    outputs = make_outputs(run, solvers=("graph_batch",))
+    evs = _evaluations(run, outputs)
+    monkeypatch.setattr(single, "_add_figures", lambda *a: None)
+
+    def fail(*a, **k):
+        raise AssertionError("evaluated twice")
+    monkeypatch.setattr(single, "evaluate_solutions", fail)
+    single.build_report(run, outputs, {n: e.metrics for n, e in evs.items()}, evaluations=evs)
+    with pytest.raises(AssertionError, match="evaluated twice"):
+        single.build_report(run, outputs, {})
+
+
+# ---- figure functions and helpers ----------------------------------------------------------------------------
+def test_figures_refuse_what_is_absent():
+    run = make_run(**SHORT, outages=(), with_mag=False)
+    outputs = make_outputs(run)
+    with pytest.raises(DataError, match="no GNSS outage"):
+        F.outage_errors(run, _evaluations(run, outputs))
+    with pytest.raises(DataError, match="at least one evaluation"):
+        F.error_curves(run, {})
+    with pytest.raises(DataError, match="mag innovations"):
+        F.innovations_figure(run, outputs, "mag")
+    with pytest.raises(DataError, match="static phase is unknown"):
+        F.static_gyro_figure(run.replace(motion_start_s=None), outputs)
+    with pytest.raises(DataError, match="no gate splits"):
+        F.gate_splits_figure(run, {})
+
+
+def test_thinning_keeps_peaks_and_ends():
+    rng = np.random.default_rng(3)
+    y = rng.normal(size=100_003)
+    y[77_777] = 40.0
+    k = F.envelope_index(y, 1000)
+    assert len(k) <= 1002 and k[0] == 0 and k[-1] == len(y) - 1 and (np.diff(k) > 0).all()
+    assert y[k].max() == y.max() and y[k].min() == y.min()
+    s = F.stride_index(10_001, 500)
+    assert s[-1] == 10_000 and len(s) <= 502
+    assert np.array_equal(F.stride_index(50, 500), np.arange(50))
+
+
+def test_rejected_fixes_and_course_azimuth():
+    run = make_run(**SHORT)
+    outputs = make_outputs(run)
+    rej = F.rejected_fix_mask(run, outputs)
+    assert rej.sum() == 1 and abs(run.gnss.t_s[rej][0] - (run.motion_start_s + 25.0)) < 0.51
+    t, az = F.gnss_course_deg(run, min_speed_mps=5.0)
+    ref_heading = np.degrees(run.reference.euler_rad[np.searchsorted(run.reference.t_s, t), 2])
+    diff = (az - ref_heading + 180.0) % 360.0 - 180.0
+    assert len(t) > 10 and np.median(np.abs(diff)) < 2.0     # travel direction = heading in this case
