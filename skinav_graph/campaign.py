@@ -219,7 +219,7 @@ def run_campaign(path: str | Path, *, out_dir: str | Path | None = None, schedul
             tables_mod.write_campaign_tables(stage, cfg.name, tables, records, wall_s=wall)
             if cfg.output.report:
                 from .report import campaign_report
-                campaign_report.write_campaign_report(stage, cfg, records, tables)
+                campaign_report.write_campaign_report(stage, cfg, records, tables, wall_s=wall)
     finally:
         close()
     return CampaignResult(cfg, records, tables, out, time.perf_counter() - t0)
