@@ -119,8 +119,9 @@ def evaluate_solutions(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfi
     once, their metrics go to metrics.json and their error series to the report."""
     from .evaluate import evaluate_solutions as _evaluate
     solutions = {name: traj for out in outputs.values() for name, traj in out.solutions.items()}
-    return _evaluate(run, solutions, estimate_boresight=cfg.evaluation.boresight,
-                     estimate_time_offset=cfg.evaluation.time_offset)
+    e = cfg.evaluation
+    return _evaluate(run, solutions, estimate_boresight=e.boresight, estimate_time_offset=e.time_offset,
+                     max_time_offset_s=e.max_time_offset_s, interpolation=e.interpolation)
 
 
 def evaluate_outputs(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfig,

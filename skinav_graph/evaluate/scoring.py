@@ -132,14 +132,13 @@ def evaluate(solution: Trajectory, reference: Trajectory, *,
     return Evaluation(errors, in_window, metrics, R_ref_sol, offset, nees_values)
 
 
-def evaluate_solutions(run: Run, solutions: Mapping[str, Trajectory], *, estimate_boresight: bool = True,
-                       estimate_time_offset: bool = False) -> dict[str, Evaluation]:
+def evaluate_solutions(run: Run, solutions: Mapping[str, Trajectory], **options) -> dict[str, Evaluation]:
     """:func:`evaluate` of each named solution against ``run.reference`` over the run's motion window, with
-    maxima inside the run's outage windows; {} when the run has no reference. The pipeline computes these once:
-    metrics.json holds their ``metrics`` and the report plots their error series."""
+    maxima inside the run's outage windows; ``options`` are evaluate's (estimate_boresight, interpolation, ...).
+    {} when the run has no reference. The pipeline computes these once: metrics.json holds their ``metrics``
+    and the report plots their error series."""
     if run.reference is None:
         return {}
     return {name: evaluate(traj, run.reference, motion_window=(run.motion_start_s, run.motion_end_s),
-                           windows=run.outages, estimate_boresight=estimate_boresight,
-                           estimate_time_offset=estimate_time_offset)
+                           windows=run.outages, **options)
             for name, traj in solutions.items()}
