@@ -72,7 +72,7 @@ class Document:
     def figure(self, name: str, fig: Figure, caption: str, dpi: int = FIGURE_DPI) -> "Document":
         """Render ``fig`` to PNG now (once; both renderings use the bytes) and release it."""
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=dpi)
+        fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})    # 3x faster, ~10 % larger
         fig.clear()
         self.blocks.append(Block("figure", caption, name=name, png=buf.getvalue()))
         return self

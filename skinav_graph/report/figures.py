@@ -23,7 +23,6 @@ from matplotlib.figure import Figure
 from ..data import OutageWindow, Run, Trajectory
 from ..errors import DataError
 from ..evaluate import ERROR_KEYS, ERROR_UNITS, Evaluation, GateSplits, course_kinematics
-from ..rotations import wrap_angle
 from ..solution import SolverOutput
 
 REFERENCE_COLOR = "black"
@@ -77,13 +76,28 @@ def envelope_index(y: np.ndarray, max_points: int) -> np.ndarray:
     return np.unique(idx[idx < n])
 
 
-def _break_wraps(y_deg: np.ndarray) -> np.ndarray:
-    """Wrapped angles with NaN where they jump by more than 180°, so no line crosses the plot at ±180°."""
-    y = np.asarray(y_deg, float).copy()
-    if len(y) > 1:
-        jump = np.abs(np.diff(y)) > 180.0
-        y = np.insert(y, np.flatnonzero(jump) + 1, np.nan)
-    return y
+def bucket_max(t: np.ndarray, y: np.ndarray, max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) thinned to about ``max_points`` by the maximum of each bucket, at the bucket's first time: a band
+    drawn from it covers every sample (a stride would alias the saw-tooth of a filter's σ between updates)."""
+    n = len(t)
+    if n <= max_points:
+        return np.asarray(t), np.asarray(y)
+    size = int(np.ceil(n / max_points))
+    starts = np.arange(0, n, size)
+    m = np.maximum.reduceat(np.asarray(y, float), starts)
+    return np.append(np.asarray(t)[starts], t[-1]), np.append(m, m[-1])     # the last bucket reaches the end
+
+
+def _break_gaps(t: np.ndarray, *ys: np.ndarray, factor: float = 5.0):
+    """Insert NaN where the time step exceeds ``factor`` × the median step, so lines do not bridge data gaps."""
+    t = np.asarray(t, float)
+    if len(t) < 3:
+        return (t,) + ys
+    dt = np.diff(t)
+    gap = np.flatnonzero(dt > factor * np.median(dt)) + 1
+    if gap.size == 0:
+        return (t,) + ys
+    return (np.insert(t, gap, np.nan),) + tuple(np.insert(np.asarray(y, float), gap, np.nan) for y in ys)
 
 
 def _break_wraps_t(t: np.ndarray, y_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -162,6 +176,13 @@ def course_map(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: int
     g = run.gnss_pos_n
     rejected = rejected_fix_mask(run, outputs)
     withheld = None if run.gnss_withheld is None else run.gnss_withheld.pos_n(run.frame)
+    def shown(traj: Trajectory, pi: int) -> np.ndarray:
+        """Indices drawn: the whole path thinned, or in the zoom every sample around the end of the outage."""
+        if pi == 0:
+            return stride_index(len(traj), max_points)
+        w = run.outages[0]
+        return np.flatnonzero((traj.t_s >= w.start_s) & (traj.t_s <= w.end_s + 5.0))
+
     for pi, ax in enumerate(panels):
         if path is not None:
             for i, w in enumerate(run.outages):
@@ -169,11 +190,11 @@ def course_map(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: int
                 ax.plot(path.pos_n[m, 1], path.pos_n[m, 0], color=_OUTAGE_COLOR, lw=9, alpha=0.6,
                         solid_capstyle="round", label="GNSS outage" if i == 0 else None, zorder=1)
         if run.reference is not None:
-            k = stride_index(len(run.reference), max_points)
+            k = shown(run.reference, pi)
             ax.plot(run.reference.pos_n[k, 1], run.reference.pos_n[k, 0], color=REFERENCE_COLOR, lw=1.0,
                     label="reference", zorder=3)
         for name, traj in sols.items():
-            k = stride_index(len(traj), max_points)
+            k = shown(traj, pi)
             ax.plot(traj.pos_n[k, 1], traj.pos_n[k, 0], lw=1.0, label=name, zorder=4, **styles[name])
         ax.plot(g[~rejected, 1], g[~rejected, 0], ".", color="0.45", ms=3, label="GNSS fix used", zorder=2)
         if rejected.any():
@@ -197,13 +218,20 @@ def course_map(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: int
     panels[0].set_title(f"{run.name}: course (E–N)")
     _legend(panels[0], loc="best")
     if zoom:
+        # centred where the path leaves the first outage: the drift of a forward filter peaks there
         w = run.outages[0]
-        m = (path.t_s >= w.start_s - 3.0) & (path.t_s <= w.end_s + 3.0)
-        e, nn = path.pos_n[m, 1], path.pos_n[m, 0]
-        pad = 0.1 * max(np.ptp(e), np.ptp(nn), 5.0)
-        panels[1].set_xlim(e.min() - pad, e.max() + pad)
-        panels[1].set_ylim(nn.min() - pad, nn.max() + pad)
-        panels[1].set_title(f"first outage {w.start_s:.1f}–{w.end_s:.1f} s ({w.duration_s:g} s)")
+        k_end = min(int(np.searchsorted(path.t_s, w.end_s)), len(path) - 1)
+        c = path.pos_n[k_end, :2]
+        drift = 0.0
+        for tr in sols.values():
+            m = w.contains(tr.t_s)
+            if m.any():
+                on_path = np.column_stack([np.interp(tr.t_s[m], path.t_s, path.pos_n[:, i]) for i in range(2)])
+                drift = max(drift, float(np.max(np.linalg.norm(tr.pos_n[m, :2] - on_path, axis=1))))
+        half = max(10.0, 4.0 * drift)
+        panels[1].set_xlim(c[1] - half, c[1] + half)
+        panels[1].set_ylim(c[0] - half, c[0] + half)
+        panels[1].set_title(f"end of the first outage ({w.duration_s:g} s, {w.start_s:.1f}–{w.end_s:.1f} s)")
     return fig
 
 
@@ -230,10 +258,9 @@ def error_curves(run: Run, evaluations: Mapping[str, Evaluation], *, keys: tuple
             if len(t) == 0:
                 continue
             st = styles[name]
-            if es.sigma is not None:
-                k = stride_index(len(t), max_points)
-                s = sigma_scale * es.sigma[m, j][k]
-                ax.fill_between(t[k], -s, s, color=st["color"], alpha=0.12, lw=0)
+            if es.sigma is not None:        # a coarse band (bucket maxima) is cheap to fill and covers every sample
+                tb, sb = bucket_max(t, sigma_scale * es.sigma[m, j], max(max_points // 4, 50))
+                ax.fill_between(tb, -sb, sb, color=st["color"], alpha=0.12, lw=0, step="post")
             k = envelope_index(y, max_points)
             ax.plot(t[k], y[k], lw=0.9, label=name, **st)
         _shade_outages(ax, run.outages, label=(i == 0))
@@ -290,9 +317,9 @@ def innovations_figure(run: Run, outputs: Mapping[str, SolverOutput], kind: str,
             k = stride_index(len(inn), max_points)
             ka = k[acc[k]]
             ax.plot(inn.t_s[ka], inn.residual[ka, a], ".", ms=2.5, color=st["color"], label=f"{solver}")
-            ax.plot(inn.t_s[k], inn.sigma[k, a], color=st["color"], lw=0.7, alpha=0.8,
-                    label=f"{solver} ±σ" if a == 0 else None)
-            ax.plot(inn.t_s[k], -inn.sigma[k, a], color=st["color"], lw=0.7, alpha=0.8)
+            ts, sg = _break_gaps(inn.t_s[k], inn.sigma[k, a])
+            ax.plot(ts, sg, color=st["color"], lw=0.7, alpha=0.8, label=f"{solver} ±σ" if a == 0 else None)
+            ax.plot(ts, -sg, color=st["color"], lw=0.7, alpha=0.8)
             if (~acc).any():
                 ax.plot(inn.t_s[~acc], inn.residual[~acc, a], "x", color="red", ms=7, mew=1.5,
                         label="rejected" if (a == 0 and solver == next(iter(have))) else None)
@@ -300,11 +327,11 @@ def innovations_figure(run: Run, outputs: Mapping[str, SolverOutput], kind: str,
         ax.axhline(0.0, color="0.5", lw=0.5)
         ax.set_ylabel(f"{names[a] if a < len(names) else a} [{unit}]")
         ax.grid(True, lw=0.3)
-        # rejected outliers can be far off: keep the accepted ones readable
+        # rejected outliers and the first, unconverged σ can be far off: keep the bulk readable
         acc_vals = np.concatenate([np.abs(inn.residual[inn.accepted, a]) for inn in have.values()
                                    if a < inn.residual.shape[1]] + [np.zeros(1)])
         sig_vals = np.concatenate([inn.sigma[:, a] for inn in have.values() if a < inn.sigma.shape[1]] + [np.zeros(1)])
-        lim = 1.15 * max(np.nanmax(acc_vals), np.nanmax(sig_vals), 1e-6)
+        lim = 1.15 * max(np.nanmax(acc_vals), np.nanquantile(sig_vals, 0.99), 1e-6)
         ax.set_ylim(-lim, lim)
     axes[-1, 0].set_xlabel("time [s]")
     _legend(axes[0, 0], loc="upper right", ncol=3)
@@ -423,9 +450,19 @@ def static_gyro_figure(run: Run, outputs: Mapping[str, SolverOutput], *, lowpass
         spread = np.degrees(np.std(w_lp[:, a]) + 3 * np.std(w[:, a] - w_lp[:, a]))
         centre = np.degrees(np.median(w_lp[:, a]))
         ax.set_ylim(centre - max(spread, 0.05), centre + max(spread, 0.05))
+        # the numbers the lines are too close to read: mean signal, estimates at the motion start, truth
+        lines = [f"static mean {np.degrees(np.mean(w[:, a])):+.4f}"]
+        for name, tr in sols.items():
+            k_end = min(int(np.searchsorted(tr.t_s, t[-1])), len(tr) - 1)
+            lines.append(f"{name} {np.degrees(tr.gyro_bias_b[k_end, a]):+.4f}")
+        if run.reference is not None and run.reference.gyro_bias_b is not None:
+            k_end = min(int(np.searchsorted(run.reference.t_s, t[-1])), len(run.reference) - 1)
+            lines.append(f"true {np.degrees(run.reference.gyro_bias_b[k_end, a]):+.4f}")
+        ax.text(0.005, 0.04, "°/s at the motion start: " + ", ".join(lines), transform=ax.transAxes, fontsize=7.5,
+                bbox=dict(facecolor="white", alpha=0.8, lw=0))
         ax.set_ylabel(f"gyro {'xyz'[a]} [°/s]")
         ax.grid(True, lw=0.3)
-        _legend(ax, loc="upper right", ncol=3)
+    _legend(axes[0, 0], loc="upper right", ncol=3)
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle(f"{run.name}: gyro signals in the static phase ({t[-1] - t[0]:.0f} s) and bias estimates")
     return fig
@@ -443,9 +480,13 @@ def bias_figure(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: in
         raise DataError("no solution estimates biases and the reference has none")
     styles = solution_styles(sols)
     fig, axes = _figure(2, 3, 13.0, 6.5, sharex=True)
+    t_first = min([tr.t_s[0] for tr in sols.values()] + ([ref.t_s[0]] if has_true else []))
+    t_last = max([tr.t_s[-1] for tr in sols.values()] + ([ref.t_s[-1]] if has_true else []))
+    settle = t_first + 0.1 * (t_last - t_first)       # the turn-on σ of the first seconds would flatten the rest
     for row, (attr, scale, unit, s0) in enumerate((("accel_bias_b", 1.0, "m/s²", 0), ("gyro_bias_b", np.degrees(1.0), "°/s", 3))):
         for a in range(3):
             ax = axes[row, a]
+            vals, sig = [], []
             for name, tr in sols.items():
                 b = getattr(tr, attr)
                 if b is None:
@@ -453,14 +494,24 @@ def bias_figure(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: in
                 k = stride_index(len(tr), max_points)
                 st = styles[name]
                 if tr.sigma_bias is not None:
-                    s = tr.sigma_bias[k, s0 + a] * scale
-                    ax.fill_between(tr.t_s[k], b[k, a] * scale - s, b[k, a] * scale + s, color=st["color"],
+                    kb = stride_index(len(tr), max(max_points // 2, 50))
+                    s = tr.sigma_bias[kb, s0 + a] * scale
+                    ax.fill_between(tr.t_s[kb], b[kb, a] * scale - s, b[kb, a] * scale + s, color=st["color"],
                                     alpha=0.15, lw=0)
                 ax.plot(tr.t_s[k], b[k, a] * scale, lw=1.0, label=name, **st)
+                late = tr.t_s >= settle
+                vals.append(b[late, a] * scale)
+                if tr.sigma_bias is not None:
+                    sig.append(tr.sigma_bias[late, s0 + a] * scale)
             if ref is not None and getattr(ref, attr) is not None:
                 k = stride_index(len(ref), max_points)
                 ax.plot(ref.t_s[k], getattr(ref, attr)[k, a] * scale, color=REFERENCE_COLOR, ls="--", lw=1.0,
                         label="true")
+                vals.append(getattr(ref, attr)[ref.t_s >= settle, a] * scale)
+            v = np.concatenate(vals) if vals else np.zeros(0)
+            if v.size:
+                pad = max(0.15 * np.ptp(v), 2.0 * float(np.median(np.concatenate(sig))) if sig else 0.0, 1e-9)
+                ax.set_ylim(v.min() - pad, v.max() + pad)
             if run.motion_start_s is not None:
                 ax.axvline(run.motion_start_s, color="0.4", lw=0.7, ls=":")
             _shade_outages(ax, run.outages)

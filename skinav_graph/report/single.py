@@ -248,7 +248,7 @@ def build_report(run: Run, outputs: Mapping[str, SolverOutput], metrics: dict, *
 
 
 def _add_figures(doc: Document, run: Run, outputs, evaluations, splits) -> None:
-    kinds = [k for k in ("gnss_pos", "gnss_vel", "mag", "zupt")
+    kinds = [k for k in ("gnss_pos", "gnss_vel", "mag")          # zero-velocity residuals: in the CSV files
              if any(o.innovations_of(k) is not None and len(o.innovations_of(k)) for o in outputs.values())]
     doc.figure("course_map", F.course_map(run, outputs),
                "Course map (E–N, cf. the paper's Fig. 3): reference and solution paths, gates, GNSS fixes used, "
