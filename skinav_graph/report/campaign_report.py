@@ -15,7 +15,7 @@ from matplotlib.patches import Patch
 
 from ..errors import DataError
 from .document import Document, flatten, fmt
-from .figures import _figure, solution_styles
+from .figures import new_figure, solution_styles
 from .tables import DIFF_UNITS, HEADERS, KEYS, TITLES, UNITS, _final_solutions, _fmt
 
 FIGURE_DIR = "campaign_figures"
@@ -46,7 +46,7 @@ def max_error_vs_outage_figure(records: list[dict]) -> Figure:
     styles = solution_styles(sols)
     durations = sorted({float(r["outage_s"]) for r in records})
     mags = sorted({bool(r["magnetometer"]) for r in records})
-    fig, axes = _figure(3, 3, 13.0, 9.0, sharex=True)
+    fig, axes = new_figure(3, 3, 13.0, 9.0, sharex=True)
     for i, key in enumerate(KEYS):
         ax = axes[i // 3, i % 3]
         for sol in sols:
@@ -86,7 +86,7 @@ def rms_per_run_figure(records: list[dict], *, magnetometer: bool = False) -> Fi
     if not sols:
         raise DataError(f"no run solved without outage and {'with' if magnetometer else 'without'} magnetometer")
     styles = solution_styles(sols)
-    fig, axes = _figure(1, 3, 13.0, 4.2, left=0.7, bottom=0.5, top=0.55)
+    fig, axes = new_figure(1, 3, 13.0, 4.2, left=0.7, bottom=0.5, top=0.55)
     width = 0.8 / len(sols)
     for g, (title, keys, unit) in enumerate(_GROUPS):
         ax = axes[0, g]

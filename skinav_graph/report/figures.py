@@ -38,7 +38,7 @@ _INNOVATION_TITLES = {"gnss_pos": "GNSS position", "gnss_vel": "GNSS velocity", 
 
 
 # ---- helpers ---------------------------------------------------------------------------------------------------
-def _figure(rows: int, cols: int, width: float, height: float, *, sharex: bool | str = False,
+def new_figure(rows: int, cols: int, width: float, height: float, *, sharex: bool | str = False,
             left: float = 0.8, right: float = 0.2, bottom: float = 0.55, top: float = 0.6, hspace: float = 0.3,
             wspace: float = 0.32):
     """A figure with a grid of axes and fixed margins in inches: a layout engine (constrained, tight) would
@@ -130,7 +130,7 @@ def _shade_outages(ax, outages: tuple[OutageWindow, ...], label: bool = False) -
                    label="GNSS outage" if (label and i == 0) else None)
 
 
-def _motion_mask(run: Run, t: np.ndarray) -> np.ndarray:
+def motion_mask(run: Run, t: np.ndarray) -> np.ndarray:
     t0 = -np.inf if run.motion_start_s is None else run.motion_start_s
     t1 = np.inf if run.motion_end_s is None else run.motion_end_s
     return (t >= t0) & (t <= t1)
@@ -171,7 +171,7 @@ def course_map(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: int
     styles = solution_styles(sols)
     path = run.reference if run.reference is not None else (next(iter(sols.values())) if sols else None)
     zoom = zoom_on_outage and bool(run.outages) and path is not None
-    fig, axes = _figure(1, 2 if zoom else 1, 13.0 if zoom else 8.0, 6.5)
+    fig, axes = new_figure(1, 2 if zoom else 1, 13.0 if zoom else 8.0, 6.5)
     panels = [axes[0, 0]] + ([axes[0, 1]] if zoom else [])
     g = run.gnss_pos_n
     rejected = rejected_fix_mask(run, outputs)
@@ -247,7 +247,7 @@ def error_curves(run: Run, evaluations: Mapping[str, Evaluation], *, keys: tuple
     styles = solution_styles(evaluations)
     cols = 3 if len(keys) % 3 == 0 else len(keys)
     rows = int(np.ceil(len(keys) / cols))
-    fig, axes = _figure(rows, cols, 13.0, 2.6 * rows + 0.6, sharex=True)
+    fig, axes = new_figure(rows, cols, 13.0, 2.6 * rows + 0.6, sharex=True)
     for i, key in enumerate(keys):
         ax = axes[i // cols, i % cols]
         j = ERROR_KEYS.index(key)
@@ -306,7 +306,7 @@ def innovations_figure(run: Run, outputs: Mapping[str, SolverOutput], kind: str,
     names = _AXES_NAMES.get(kind, tuple(str(i) for i in range(k_axes)))
     unit = _INNOVATION_UNITS.get(kind, "")
     styles = solution_styles(have)
-    fig, axes = _figure(k_axes, 1, 12.0, 2.2 * k_axes + 0.8, sharex=True)
+    fig, axes = new_figure(k_axes, 1, 12.0, 2.2 * k_axes + 0.8, sharex=True)
     for a in range(k_axes):
         ax = axes[a, 0]
         for solver, inn in have.items():
@@ -365,11 +365,11 @@ def attitude_figure(run: Run, outputs: Mapping[str, SolverOutput], *, max_points
     torso points, the azimuth where the skier travels)."""
     sols = all_solutions(outputs)
     styles = solution_styles(sols)
-    fig, axes = _figure(3, 1, 12.0, 8.0, sharex=True)
+    fig, axes = new_figure(3, 1, 12.0, 8.0, sharex=True)
     curves = ([("reference", run.reference, {"color": REFERENCE_COLOR, "ls": "-"})] if run.reference is not None else [])
     curves += [(n, tr, styles[n]) for n, tr in sols.items()]
     for name, traj, st in curves:
-        m = _motion_mask(run, traj.t_s) if motion_only else np.ones(len(traj), bool)
+        m = motion_mask(run, traj.t_s) if motion_only else np.ones(len(traj), bool)
         idx = np.flatnonzero(m)
         idx = idx[stride_index(len(idx), max_points)]
         eul = np.degrees(traj.euler_rad[idx])
@@ -378,7 +378,7 @@ def attitude_figure(run: Run, outputs: Mapping[str, SolverOutput], *, max_points
             axes[a, 0].plot(t, y, lw=1.2 if name == "reference" else 0.9, label=name, **st)
     tc, az = gnss_course_deg(run)
     if motion_only and len(tc):
-        keep = _motion_mask(run, tc)
+        keep = motion_mask(run, tc)
         tc, az = tc[keep], az[keep]
     if len(tc):
         axes[2, 0].plot(tc, az, ".", color="#ff7f0e", ms=4, label="GNSS course azimuth")
@@ -428,7 +428,7 @@ def static_gyro_figure(run: Run, outputs: Mapping[str, SolverOutput], *, lowpass
     rate = 1.0 / float(np.median(np.diff(t))) if len(t) > 1 else 100.0
     w_lp = moving_average(w, min(round(lowpass_window_s * rate), len(t)))
     styles = solution_styles(sols)
-    fig, axes = _figure(3, 1, 12.0, 8.0, sharex=True)
+    fig, axes = new_figure(3, 1, 12.0, 8.0, sharex=True)
     for row, a in enumerate((2, 0, 1)):
         ax = axes[row, 0]
         k = envelope_index(w[:, a], max_points)
@@ -479,7 +479,7 @@ def bias_figure(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: in
     if not sols and not has_true:
         raise DataError("no solution estimates biases and the reference has none")
     styles = solution_styles(sols)
-    fig, axes = _figure(2, 3, 13.0, 6.5, sharex=True)
+    fig, axes = new_figure(2, 3, 13.0, 6.5, sharex=True)
     t_first = min([tr.t_s[0] for tr in sols.values()] + ([ref.t_s[0]] if has_true else []))
     t_last = max([tr.t_s[-1] for tr in sols.values()] + ([ref.t_s[-1]] if has_true else []))
     settle = t_first + 0.1 * (t_last - t_first)       # the turn-on σ of the first seconds would flatten the rest
@@ -527,7 +527,7 @@ def bias_figure(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: in
 
 # ---- coaching views: speed along the course, gate splits --------------------------------------------------------
 def _motion_trajectory(run: Run, traj: Trajectory) -> Trajectory:
-    m = _motion_mask(run, traj.t_s)
+    m = motion_mask(run, traj.t_s)
     if m.sum() < 3:
         raise DataError("fewer than 3 samples inside the motion window")
     return Trajectory(traj.t_s[m], traj.pos_n[m], traj.vel_n[m], traj.quat_nb_wxyz[m])
@@ -545,7 +545,7 @@ def speed_figure(run: Run, outputs: Mapping[str, SolverOutput], *, splits: Mappi
     if not curves:
         raise DataError("nothing to plot: no reference and no solution")
     with_diff = run.reference is not None and bool(sols)
-    fig, axes = _figure(2 if with_diff else 1, 1, 12.0, 7.0 if with_diff else 4.5, sharex=True)
+    fig, axes = new_figure(2 if with_diff else 1, 1, 12.0, 7.0 if with_diff else 4.5, sharex=True)
     kin = {}
     for name, traj, st in curves:
         ck = course_kinematics(_motion_trajectory(run, traj))
@@ -591,7 +591,7 @@ def gate_splits_figure(run: Run, splits: Mapping[str, GateSplits]) -> Figure:
     has_ref = "reference" in splits
     styles = {"reference": {"color": REFERENCE_COLOR}, **{n: {"color": s["color"]} for n, s in
                                                            solution_styles([n for n in names if n != "reference"]).items()}}
-    fig, axes = _figure(2, 1, max(8.0, min(16.0, 0.45 * G + 4)), 7.0, sharex=True)
+    fig, axes = new_figure(2, 1, max(8.0, min(16.0, 0.45 * G + 4)), 7.0, sharex=True)
     x = np.arange(G)
     width = 0.8 / len(names)
     for n in names:
@@ -625,4 +625,5 @@ def gate_splits_figure(run: Run, splits: Mapping[str, GateSplits]) -> Figure:
 
 __all__ = ["course_map", "error_curves", "outage_errors", "innovations_figure", "attitude_figure",
            "static_gyro_figure", "bias_figure", "speed_figure", "gate_splits_figure", "gnss_course_deg",
-           "rejected_fix_mask", "solution_styles", "all_solutions", "stride_index", "envelope_index"]
+           "rejected_fix_mask", "solution_styles", "all_solutions", "stride_index", "envelope_index", "bucket_max",
+           "moving_average", "motion_mask", "new_figure"]

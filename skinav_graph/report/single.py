@@ -95,7 +95,7 @@ def run_summary_rows(run: Run, outputs: Mapping[str, SolverOutput]) -> list[list
         rows.append(["motion window", f"{ms:.2f}–{me:.2f} s ({me - ms:.1f} s; static phase before: {ms - t[0]:.1f} s)"])
     traj = run.reference if run.reference is not None else (next(iter(outputs.values())).trajectory if outputs else None)
     if traj is not None:
-        m = F._motion_mask(run, traj.t_s)
+        m = F.motion_mask(run, traj.t_s)
         if m.sum() > 1:
             dist = float(np.sum(np.linalg.norm(np.diff(traj.pos_n[m], axis=0), axis=1)))
             vmax = float(np.max(np.linalg.norm(traj.vel_n[m], axis=1)))
