@@ -156,3 +156,13 @@ def test_rejected_fixes_and_course_azimuth():
     ref_heading = np.degrees(run.reference.euler_rad[np.searchsorted(run.reference.t_s, t), 2])
     diff = (az - ref_heading + 180.0) % 360.0 - 180.0
     assert len(t) > 10 and np.median(np.abs(diff)) < 2.0     # travel direction = heading in this case
+
+
+def test_sigma_band_thinning_covers_every_sample():
+    t = np.arange(10_000) * 0.01
+    s = 0.2 + 0.1 * (np.arange(10_000) % 100 == 0) + 0.01 * np.sin(t)     # a filter's saw-tooth σ
+    tb, sb = F.bucket_max(t, s, 300)
+    assert len(tb) <= 302 and tb[0] == t[0] and tb[-1] == t[-1]
+    # as a step band (value held until the next bucket start) it is never below the original
+    held = sb[np.searchsorted(tb, t, side="right") - 1]
+    assert (held >= s - 1e-15).all()

@@ -72,7 +72,7 @@ def test_campaign_report_has_the_grid_all_four_tables_and_figures(tmp_path):
         assert _fmt(tables["table1"]["graph_batch"]["GNSS outage of 10 s"]["n"], "m") in text
         assert _fmt(tables["table3"]["ekf_rts"]["GNSS outage of 15 s"]["e"], "cm") in text
         assert _fmt(tables["table4"]["ekf_rts"]["mean"]["heading"], "deg") in text
-        assert "downhill_seed2" in text and "123.4 s wall time" in text and "solve.ekf.gnss_gate_sigma" in text
+        assert "downhill_seed2" in text and "123.4 s wall time to simulate and solve" in text and "solve.ekf.gnss_gate_sigma" in text
         assert "32 (runs × outages × magnetometer), 64 solves" in text
     # Markdown table rows: table 1 has 4 outage rows × 2 final solutions
     t1 = md.split("### Table 1")[1].split("### Table 2")[0]

@@ -160,7 +160,7 @@ def grid_rows(cfg, records: list[dict], wall_s: float | None) -> list[list[str]]
         rows.append(["run folders", ", ".join(cfg.runs.folders)])
     lo, hi = cfg.outages.start_after_motion_s
     rows.append(["GNSS outages", ", ".join("none" if d == 0 else f"{d:g} s" for d in cfg.outages.durations_s)
-                 + f"; starting {lo:g}–{hi:g} s after the motion starts"])
+                 + f"; starting {lo:g}{'' if hi == lo else f'–{hi:g}'} s after the motion starts"])
     if starts:
         rows.append(["outage start per run", ", ".join(f"{k} {fmt(v, 1)} s" for k, v in starts.items())])
     rows.append(["magnetometer", ", ".join("with" if m else "without" for m in cfg.magnetometer)])
@@ -169,7 +169,7 @@ def grid_rows(cfg, records: list[dict], wall_s: float | None) -> list[list[str]]
         rows += [[f"solve.{k}", v] for k, v in flatten(cfg.solve)]
     rows.append(["cells", f"{len(records)} (runs × outages × magnetometer), {len(records) * len(solvers)} solves"])
     cell_s = sum(float(r.get("wall_s", 0.0)) for r in records)
-    rows.append(["time", f"{cell_s:.1f} s of cell work" + (f", {wall_s:.1f} s wall time in all" if wall_s else "")])
+    rows.append(["time", f"{cell_s:.1f} s of cell work" + (f", {wall_s:.1f} s wall time to simulate and solve the grid" if wall_s else "")])
     return rows
 
 
