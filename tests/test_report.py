@@ -111,12 +111,18 @@ def test_given_evaluations_are_not_recomputed(monkeypatch):
     evs = _evaluations(run, outputs)
     monkeypatch.setattr(single, "_add_figures", lambda *a: None)
 
-    def fail(*a, **k):
-        raise AssertionError("evaluated twice")
-    monkeypatch.setattr(single, "evaluate_solutions", fail)
-    single.build_report(run, outputs, {n: e.metrics for n, e in evs.items()}, evaluations=evs)
-    with pytest.raises(AssertionError, match="evaluated twice"):
-        single.build_report(run, outputs, {})
+    calls = []
+
+    def spy(run_, solutions, **options):
+        calls.append((tuple(solutions), options))
+        return evaluate_solutions(run_, solutions, **options)
+    monkeypatch.setattr(single, "evaluate_solutions", spy)
+    metrics = {n: e.metrics for n, e in evs.items()}
+    single.build_report(run, outputs, metrics, evaluations=evs)
+    assert calls == []
+    # without evaluations the report reproduces what metrics.json scored (here: no boresight, no time offset)
+    single.build_report(run, outputs, metrics)
+    assert calls == [(("graph_batch",), {"estimate_boresight": False, "estimate_time_offset": False})]
 
 
 # ---- figure functions and helpers ----------------------------------------------------------------------------

@@ -10,9 +10,9 @@ from .course import (CourseKinematics, GateSplits, course_directions_ne, course_
                      path_distance_m)
 from .metrics import ERROR_KEYS, ERROR_UNITS, ErrorSeries, error_sigma
 from .points import POINT_KEYS, PointEvaluation, evaluate_points
-from .scoring import Evaluation, evaluate, evaluate_solutions
+from .scoring import Evaluation, evaluate, evaluate_solutions, evaluation_options
 
 __all__ = ["ERROR_KEYS", "ERROR_UNITS", "POINT_KEYS", "CourseKinematics", "ErrorSeries", "Evaluation",
            "GateSplits", "PointEvaluation", "course_directions_ne", "course_kinematics", "error_sigma",
            "estimate_boresight", "estimate_time_offset", "evaluate", "evaluate_points", "evaluate_solutions",
-           "gate_splits", "interpolate_trajectory", "path_distance_m"]
+           "evaluation_options", "gate_splits", "interpolate_trajectory", "path_distance_m"]

@@ -142,3 +142,17 @@ def evaluate_solutions(run: Run, solutions: Mapping[str, Trajectory], **options)
     return {name: evaluate(traj, run.reference, motion_window=(run.motion_start_s, run.motion_end_s),
                            windows=run.outages, **options)
             for name, traj in solutions.items()}
+
+
+def evaluation_options(metrics_entry: Mapping | None) -> dict:
+    """Options for :func:`evaluate` that reproduce the alignment a metrics.json entry reports: a boresight is
+    estimated when the entry has a non-zero one, a time offset when it has one (for callers that have the
+    metrics but not the evaluations: the recording, the report)."""
+    m = metrics_entry if isinstance(metrics_entry, Mapping) else {}
+    bore = np.asarray([np.nan if v is None else v for v in m.get("boresight_deg") or [0.0]], float)
+    offset = m.get("time_offset_s")
+    offset = 0.0 if offset is None or not np.isfinite(offset) else float(offset)
+    opts = {"estimate_boresight": bool(np.any(np.nan_to_num(bore) != 0.0)), "estimate_time_offset": offset != 0.0}
+    if offset != 0.0:
+        opts["max_time_offset_s"] = max(0.2, 1.5 * abs(offset))
+    return opts

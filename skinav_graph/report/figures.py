@@ -23,16 +23,15 @@ from matplotlib.figure import Figure
 from ..data import OutageWindow, Run, Trajectory
 from ..errors import DataError
 from ..evaluate import ERROR_KEYS, ERROR_UNITS, Evaluation, GateSplits, course_kinematics
-from ..solution import SolverOutput
+from ..solution import INNOVATION_AXES, INNOVATION_UNITS, SolverOutput
 
 REFERENCE_COLOR = "black"
 _PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf", "#bcbd22")
 _OUTAGE_COLOR = "#f2c14e"
 _LABELS = {"e": "E", "n": "N", "h": "h", "ve": "vE", "vn": "vN", "vd": "vD", "roll": "roll", "pitch": "pitch",
            "heading": "heading"}
-_AXES_NAMES = {"gnss_pos": ("N", "E", "D"), "gnss_vel": ("N", "E", "D"), "zupt": ("N", "E", "D"),
-               "mag": ("x", "y", "z")}
-_INNOVATION_UNITS = {"gnss_pos": "m", "gnss_vel": "m/s", "zupt": "m/s", "mag": "µT"}
+_AXES_NAMES = {k: tuple(a.upper() if k != "mag" else a for a in v) for k, v in INNOVATION_AXES.items()}
+_INNOVATION_UNITS = {k: u.replace("uT", "µT") for k, u in INNOVATION_UNITS.items()}
 _INNOVATION_TITLES = {"gnss_pos": "GNSS position", "gnss_vel": "GNSS velocity", "mag": "magnetometer",
                       "zupt": "zero-velocity"}
 

@@ -19,7 +19,8 @@ import numpy as np
 from .. import __version__
 from ..data import Run
 from ..errors import DataError
-from ..evaluate import ERROR_KEYS, ERROR_UNITS, Evaluation, GateSplits, evaluate_solutions, gate_splits
+from ..evaluate import (ERROR_KEYS, ERROR_UNITS, Evaluation, GateSplits, evaluate_solutions, evaluation_options,
+                        gate_splits)
 from ..solution import SolverOutput
 from . import figures as F
 from .document import Document, flatten, fmt, fmt_value
@@ -178,26 +179,14 @@ def split_rows(splits: Mapping[str, GateSplits]) -> tuple[list[str], list[list[s
     return headers, rows
 
 
-def evaluation_options(metrics: dict) -> dict:
-    """evaluate() options reproducing ``metrics`` when the caller has no evaluations to pass: the defaults of
-    run.yaml's ``evaluation:``, with the boresight and time-offset estimates switched off where every solution's
-    metrics show none (a simulated run scores without boresight)."""
-    from ..config import Evaluation as EvaluationSettings
-    d = EvaluationSettings()
-    opts = dict(estimate_boresight=d.boresight, estimate_time_offset=d.time_offset,
-                max_time_offset_s=d.max_time_offset_s, interpolation=d.interpolation)
-    if metrics:
-        opts["estimate_boresight"] = any(any(x != 0.0 for x in (m.get("boresight_deg") or [])) for m in metrics.values())
-        opts["estimate_time_offset"] = any((m.get("time_offset_s") or 0.0) != 0.0 for m in metrics.values())
-    return opts
-
-
 # ---- the report -----------------------------------------------------------------------------------------------
 def build_report(run: Run, outputs: Mapping[str, SolverOutput], metrics: dict, *,
                  evaluations: Mapping[str, Evaluation] | None = None) -> Document:
     """The report document (figures rendered to PNG bytes)."""
-    if evaluations is None:
-        evaluations = evaluate_solutions(run, F.all_solutions(outputs), **evaluation_options(metrics))
+    if evaluations is None:       # reproduce what metrics.json scored, solution by solution
+        evaluations = {}
+        for name, traj in F.all_solutions(outputs).items():
+            evaluations.update(evaluate_solutions(run, {name: traj}, **evaluation_options((metrics or {}).get(name))))
     if not metrics and evaluations:
         metrics = {n: ev.metrics for n, ev in evaluations.items()}
     splits = compute_splits(run, outputs)
@@ -301,4 +290,4 @@ def write_report(folder: Path, run: Run, outputs: dict[str, SolverOutput], metri
     build_report(run, outputs, metrics, evaluations=evaluations).write(Path(folder), "report", FIGURE_DIR)
 
 
-__all__ = ["write_report", "build_report", "compute_splits", "evaluation_options", "FIGURE_DIR"]
+__all__ = ["write_report", "build_report", "compute_splits", "FIGURE_DIR"]

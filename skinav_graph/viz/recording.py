@@ -49,7 +49,7 @@ from scipy.spatial.transform import Rotation
 
 from ..data import Run, Trajectory
 from ..errors import DataError
-from ..evaluate import ERROR_KEYS, ERROR_UNITS, evaluate
+from ..evaluate import ERROR_KEYS, ERROR_UNITS, evaluate, evaluation_options  # noqa: F401 (re-exported)
 from ..solution import INNOVATION_AXES, INNOVATION_UNITS, SolverOutput
 
 TIMELINE = "t"
@@ -159,19 +159,6 @@ def _match_times(t_ref: np.ndarray, t_query: np.ndarray, tol_s: float = 1e-3) ->
     lo = np.maximum(hi - 1, 0)
     j = np.where(np.abs(t_ref[lo] - t_query) <= np.abs(t_ref[hi] - t_query), lo, hi)
     return np.where(np.abs(t_ref[j] - t_query) <= tol_s, j, -1)
-
-
-def evaluation_options(metrics_entry: Mapping | None) -> dict:
-    """Options for :func:`skinav_graph.evaluate.evaluate` that reproduce the alignment a metrics.json entry
-    reports: a boresight is estimated when the entry has a non-zero one, a time offset when it has one."""
-    m = metrics_entry if isinstance(metrics_entry, Mapping) else {}
-    bore = np.asarray([np.nan if v is None else v for v in m.get("boresight_deg") or [0.0]], float)
-    offset = m.get("time_offset_s")
-    offset = 0.0 if offset is None or not np.isfinite(offset) else float(offset)
-    opts = {"estimate_boresight": bool(np.any(np.nan_to_num(bore) != 0.0)), "estimate_time_offset": offset != 0.0}
-    if offset != 0.0:
-        opts["max_time_offset_s"] = max(0.2, 1.5 * abs(offset))
-    return opts
 
 
 def _named_solutions(outputs: dict[str, SolverOutput]) -> dict[str, tuple[str, Trajectory]]:
