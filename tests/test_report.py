@@ -172,3 +172,11 @@ def test_sigma_band_thinning_covers_every_sample():
     # as a step band (value held until the next bucket start) it is never below the original
     held = sb[np.searchsorted(tb, t, side="right") - 1]
     assert (held >= s - 1e-15).all()
+
+
+def test_moving_average_is_unbiased_at_the_edges():
+    rng = np.random.default_rng(5)
+    y = 0.8 + rng.normal(0, 1.0, (20_000, 1))
+    y[-1] = 50.0                                   # a wild last sample must not drag the end
+    lp = F.moving_average(y, 1000)
+    assert abs(lp[-1, 0] - 0.8) < 0.2 and abs(lp[0, 0] - 0.8) < 0.2 and abs(lp[10_000, 0] - 0.8) < 0.1

@@ -19,6 +19,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from ..data import OutageWindow, Run, Trajectory
 from ..errors import DataError
@@ -46,6 +47,8 @@ def new_figure(rows: int, cols: int, width: float, height: float, *, sharex: boo
     fig.subplots_adjust(left=left / width, right=1.0 - right / width, bottom=bottom / height, top=1.0 - top / height,
                         hspace=hspace, wspace=wspace)
     axes = fig.subplots(rows, cols, sharex=sharex, squeeze=False)
+    for ax in axes.flat:      # ~5 value ticks: enough to read, and ticks are most of matplotlib's drawing time
+        ax.yaxis.set_major_locator(MaxNLocator(nbins=4, steps=[1, 2, 2.5, 5, 10]))
     return fig, axes
 
 
@@ -396,9 +399,10 @@ def attitude_figure(run: Run, outputs: Mapping[str, SolverOutput], *, max_points
 
 # ---- Fig. 9: static gyro ---------------------------------------------------------------------------------------
 def moving_average(y: np.ndarray, size: int) -> np.ndarray:
-    """Centred moving average along axis 0 (edges: the window shrinks onto the data), a low-pass filter."""
+    """Centred moving average along axis 0, a low-pass filter; the edges mirror the data (repeating the last
+    noisy sample instead would pull the ends towards it)."""
     from scipy.ndimage import uniform_filter1d
-    return uniform_filter1d(np.asarray(y, float), size=max(int(size), 1), axis=0, mode="nearest")
+    return uniform_filter1d(np.asarray(y, float), size=max(int(size), 1), axis=0, mode="reflect")
 
 
 def static_gyro_figure(run: Run, outputs: Mapping[str, SolverOutput], *, lowpass_window_s: float = 10.0,
