@@ -165,7 +165,7 @@ def fmt(x, digits: int = 3) -> str:
         return str(x)
     if not math.isfinite(v):
         return "–"
-    d = 0 if abs(v) >= 1000 else max(digits - 2, 0) if abs(v) >= 100 else digits
+    d = 0 if abs(v) >= 1000 else min(digits, 1) if abs(v) >= 100 else digits     # ~4 significant digits
     text = f"{v:.{d}f}"
     return text[1:] if text.startswith("-") and float(text) == 0.0 else text     # no "-0.000"
 
