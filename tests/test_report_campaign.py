@@ -94,3 +94,22 @@ def test_one_magnetometer_setting_says_which_tables_are_missing(tmp_path):
 def test_rms_figure_needs_runs_without_outage():
     with pytest.raises(DataError, match="no run solved without outage"):
         cr.rms_per_run_figure(make_records(durations=(5.0,)), magnetometer=False)
+
+
+def test_shipped_paper_campaigns_describe_the_papers_grid():
+    from pathlib import Path
+
+    from skinav_graph.campaign import grid, load_campaign
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    out = load_campaign(configs / "paper_outages.yaml")
+    runs = {f"{s}_seed{k}": f"{s}{k}.yaml" for s in out.runs.scenarios for k in out.runs.seeds}
+    cells = grid(out, runs)
+    assert len(runs) == 4 and len(cells) == 4 * 4 * 2 and set(out.solvers) == {"graph_batch", "ekf_rts"}
+    assert sorted({c.outage_s for c in cells}) == [0.0, 5.0, 10.0, 15.0]
+    assert sorted({c.outage_start_s for c in cells}) == pytest.approx([10.0, 10.0 + 5 / 3, 10.0 + 10 / 3, 15.0])
+    assert out.runs.simulation["imu_profile"] == "mti_class" and out.runs.simulation["gnss_profile"] == "l1_float"
+    rms = load_campaign(configs / "paper_rms.yaml")
+    assert len(rms.runs.scenarios) * len(rms.runs.seeds) == 6
+    assert rms.outages.durations_s == (0.0,) and rms.magnetometer == (False,) and not rms.rms_table_magnetometer
+    ci = load_campaign(configs / "ci_campaign.yaml")
+    assert len(grid(ci, {"r": "r.yaml"})) == 2 and ci.magnetometer == (True,) and len(ci.solvers) == 1
