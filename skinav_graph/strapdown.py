@@ -105,28 +105,28 @@ def step_tuple(s: tuple, fx: float, fy: float, fz: float, wx: float, wy: float, 
     dve = r10 * bx + r11 * by + r12 * bz
     dvd = r20 * bx + r21 * by + r22 * bz
 
-    # frame rates at the start; the frame turns while the force acts
+    # Earth geometry once per step: over one step the latitude changes by < 1e-6 rad, which moves the radii,
+    # the Earth-rate components and gravity by < 1e-8 relative (sub-nm per step).
     sl, cl = math.sin(lat), math.cos(lat)
-    w_ = math.sqrt(1.0 - E2 * sl * sl)
+    s2 = sl * sl
+    w_ = math.sqrt(1.0 - E2 * s2)
     RN = A_M / w_
     RM = RN * (1.0 - E2) / (w_ * w_)
     rmh, rnh = RM + h, RN + h
-    win = OMEGA_IE_RADPS * cl + ve / rnh
-    wie = -vn / rmh
-    wid = -OMEGA_IE_RADPS * sl - ve * sl / cl / rnh
-    hx, hy, hz = 0.5 * win * dt, 0.5 * wie * dt, 0.5 * wid * dt
+    tl = sl / cl
+    ien, ied = OMEGA_IE_RADPS * cl, -OMEGA_IE_RADPS * sl
+    # the frame turns while the force acts (rates at the start of the interval)
+    hx, hy, hz = 0.5 * (ien + ve / rnh) * dt, -0.5 * vn / rmh * dt, 0.5 * (ied - ve * tl / rnh) * dt
     dvn, dve, dvd = (dvn - (hy * dvd - hz * dve), dve - (hz * dvn - hx * dvd), dvd - (hx * dve - hy * dvn))
 
-    # gravity and Coriolis at the interval midpoint (position and velocity extrapolated half a step)
-    lat_mid = lat + 0.5 * vn * dt / rmh
-    g = gravity_scalar(lat_mid, h - 0.5 * vd * dt)
+    # gravity and Coriolis at the interval midpoint (position and velocity extrapolated half a step; the
+    # half-step in latitude matters for gravity: 5e-8 m/s² of bias would grow to mm over a run)
+    hm = h - 0.5 * vd * dt
+    s2m = s2 + sl * cl * vn * dt / rmh
+    g = _GAMMA_E * (1.0 + _K_S * s2m) / math.sqrt(1.0 - E2 * s2m) * (
+        1.0 - 2.0 / A_M * (1.0 + F + _M_G - 2.0 * F * s2m) * hm + 3.0 / A_M**2 * hm * hm)
     mn, me, md = vn + 0.5 * dvn, ve + 0.5 * dve, vd + 0.5 * (dvd + g * dt)
-    sm, cm = math.sin(lat_mid), math.cos(lat_mid)
-    wm_ = math.sqrt(1.0 - E2 * sm * sm)
-    RNm = A_M / wm_
-    RMm = RNm * (1.0 - E2) / (wm_ * wm_)
-    ien, ied = OMEGA_IE_RADPS * cm, -OMEGA_IE_RADPS * sm
-    enn, ene, end = me / (RNm + h), -mn / (RMm + h), -me * sm / cm / (RNm + h)
+    enn, ene, end = me / rnh, -mn / rmh, -me * tl / rnh
     kx, ky, kz = 2.0 * ien + enn, ene, 2.0 * ied + end
     vn1 = vn + dvn - (ky * md - kz * me) * dt
     ve1 = ve + dve - (kz * mn - kx * md) * dt
@@ -136,14 +136,12 @@ def step_tuple(s: tuple, fx: float, fy: float, fz: float, wx: float, wy: float, 
     an, ae, ad = 0.5 * (vn + vn1), 0.5 * (ve + ve1), 0.5 * (vd + vd1)
     h1 = h - ad * dt
     h_avg = 0.5 * (h + h1)
-    lat1 = lat + an / (RM + h_avg) * dt
-    lat_avg = 0.5 * (lat + lat1)
-    sa_ = math.sin(lat_avg)
-    wa_ = math.sqrt(1.0 - E2 * sa_ * sa_)
+    dlat_half = 0.5 * an / (rmh - h + h_avg) * dt
+    s2a = s2 + 2.0 * sl * cl * dlat_half
+    wa_ = math.sqrt(1.0 - E2 * s2a)
     RNa = A_M / wa_
-    RMa = RNa * (1.0 - E2) / (wa_ * wa_)
-    lat1 = lat + an / (RMa + h_avg) * dt
-    lon1 = lon + ae / ((RNa + h_avg) * math.cos(lat_avg)) * dt
+    lat1 = lat + an / (RNa * (1.0 - E2) / (wa_ * wa_) + h_avg) * dt
+    lon1 = lon + ae / ((RNa + h_avg) * (cl - sl * dlat_half)) * dt
 
     # attitude: R' = Exp(-ω_in dt) R Exp(θ); the frame angle (~1e-6 rad) to second order
     q00, q01, q02 = 1.0 - e2 * (ty * ty + tz * tz), -e1 * tz + e2 * tx * ty, e1 * ty + e2 * tx * tz

@@ -1,0 +1,247 @@
+"""``solve(run, settings, progress) -> SolverOutput``: alignment, forward EKF, RTS smoother, full-rate output."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from ..alignment import Alignment, align
+from ..data import Run, Trajectory
+from ..earth import R_en
+from ..errors import SolverError
+from ..rotations import exp_so3, quat_wxyz_from_R
+from ..solution import Innovations, SolverOutput
+from ..strapdown import step_tuple
+from . import model as mdl
+from .filter import ForwardHistory, forward
+from .model import ErrorModel, Transition
+from .settings import EkfSettings
+from .smoother import rts
+
+DEG = math.pi / 180.0
+
+
+def _uses_mag(run: Run, settings: EkfSettings) -> bool:
+    return settings.use_magnetometer and run.mag_b is not None and run.mag_model is not None and len(run.mag_b) > 0
+
+
+def initial_state(al: Alignment, model: ErrorModel, settings: EkfSettings, use_mag: bool
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Prior covariance P0 (n, n) and nominal bias/d_m/e_g vector xb0 (n,) from the alignment.
+
+    The alignment estimates are the linearisation point. Where the filter will see the same data again —
+    GNSS positions and velocities always, a static phase through zero-velocity (and zero-rate) updates,
+    the magnetometer samples — the prior is widened (to the sensor model for biases, to the settings' floors
+    for position, velocity, tilt and heading) and its correlations dropped, so nothing is counted twice.
+    A total bias s = c + g is split between the constant and the GM part in proportion to their prior
+    variances (g = W s + η, W = Σ_g (Σ_c + Σ_g)⁻¹), which keeps P0 positive definite.
+    """
+    C = al.cov0.copy()      # (p, v, φ, s_a, s_g); the n and l frames coincide at the origin to ~1e-4 rad
+    static_zupt = settings.zupt and al.static_interval is not None
+
+    def widen(idx, sigma):
+        for i in idx:
+            C[i, :] = 0.0
+            C[:, i] = 0.0
+            C[i, i] = max(C[i, i] if C[i, i] > 0 else 0.0, sigma**2) if sigma is not None else C[i, i]
+
+    widen(range(0, 3), settings.position_prior_sigma_m)
+    widen(range(3, 6), settings.velocity_prior_sigma_mps)
+    if static_zupt:
+        widen((6, 7), settings.tilt_prior_sigma_deg * DEG)
+    if al.heading_source == "magnetometer" and use_mag:
+        widen((8,), settings.heading_prior_sigma_deg * DEG)
+    n = model.n
+    cons = model.prior_sigma ** 2
+    # sensor priors of the total biases where the static phase is re-observed
+    sa_c, sg_c = cons[model.ba[0]:model.ba[0] + 3], cons[model.bg[0]:model.bg[0] + 3]
+    sa_tot = sum(cons[i:i + 3] for i in model.ba)
+    sg_tot = sum(cons[i:i + 3] for i in model.bg)
+    if static_zupt:
+        widen(range(9, 12), None)
+        C[9:12, 9:12] = np.diag(sa_tot)
+        if settings.zaru:
+            widen(range(12, 15), None)
+            C[12:15, 12:15] = np.diag(sg_tot)
+    s_hat = np.concatenate([al.accel_bias_b, al.gyro_bias_b])
+    # map (nav, s_a, s_g) -> filter states
+    M = np.zeros((n, 15))
+    M[:9, :9] = np.eye(9)
+    noise = np.zeros((n, n))
+    xb = np.zeros(n)
+    for blocks, col, tot in ((model.ba, 9, sa_tot), (model.bg, 12, sg_tot)):
+        if len(blocks) == 1:
+            M[blocks[0]:blocks[0] + 3, col:col + 3] = np.eye(3)
+            xb[blocks[0]:blocks[0] + 3] = s_hat[col - 9:col - 6]
+            continue
+        ic, ig = blocks
+        var_c, var_g = cons[ic:ic + 3], cons[ig:ig + 3]
+        W = np.where(tot > 0, var_g / np.where(tot > 0, tot, 1.0), 0.0)
+        M[ic:ic + 3, col:col + 3] = np.diag(1.0 - W)
+        M[ig:ig + 3, col:col + 3] = np.diag(W)
+        eta = np.diag(var_g - W * var_g)
+        noise[ic:ic + 3, ic:ic + 3] += eta
+        noise[ig:ig + 3, ig:ig + 3] += eta
+        noise[ic:ic + 3, ig:ig + 3] -= eta
+        noise[ig:ig + 3, ic:ic + 3] -= eta
+        xb[ic:ic + 3] = (1.0 - W) * s_hat[col - 9:col - 6]
+        xb[ig:ig + 3] = W * s_hat[col - 9:col - 6]
+    del sa_c, sg_c
+    P = M @ C @ M.T + noise
+    for blk in (model.dm, model.eg):
+        if blk is not None:
+            P[blk:blk + 3, blk:blk + 3] = np.diag(cons[blk:blk + 3])
+    return 0.5 * (P + P.T), xb
+
+
+def _back_propagate(run: Run, model: ErrorModel, x0: tuple, xb: np.ndarray, P0: np.ndarray, start: int,
+                    k_cov: int) -> tuple[np.ndarray, np.ndarray]:
+    """States (start, 15) and covariances (start, n, n) before the initial epoch, by the strapdown run
+    backwards in time (a step with -dt is the exact inverse of a step; see strapdown.step_tuple) and the
+    covariance predicted backwards with Φ(-Δt) and the process noise of |Δt|."""
+    imu = run.imu_b
+    ba = mdl.bias_of(xb, model.ba)
+    bg = mdl.bias_of(xb, model.bg)
+    f = (imu.specific_force_b[:start + 1] - ba).tolist()
+    w = (imu.angular_rate_b[:start + 1] - bg).tolist()
+    dt = imu.dt_s[:start + 1].tolist()
+    states = np.empty((start, 15))
+    covs = np.empty((start, model.n, model.n))
+    transition = Transition(model)
+    x = x0
+    P = P0.copy()
+    R_prev = mdl.R_of(x)
+    dV = np.zeros(3)
+    t_acc = 0.0
+    for j in range(start, 0, -1):
+        x, dv = step_tuple(x, *f[j], *w[j], -dt[j])
+        dV += dv
+        t_acc += dt[j]
+        if (start - j + 1) % k_cov == 0 or j == 1:
+            R_now = mdl.R_of(x)
+            Phi, Qd = transition(-t_acc, 0.5 * (R_prev + R_now), dV, x[0], x[2], x[3:6])
+            P = Phi @ P @ Phi.T + Qd
+            R_prev, dV, t_acc = R_now, np.zeros(3), 0.0
+        states[j - 1] = x
+        covs[j - 1] = P
+    return states, covs
+
+
+def _trajectory(run: Run, model: ErrorModel, h: ForwardHistory, err_epoch: np.ndarray | None,
+                P_epoch: np.ndarray, P_next: np.ndarray, k_cov: int) -> Trajectory:
+    """Full-rate trajectory in the n frame: the nominal states moved by the (interpolated) errors.
+
+    ``err_epoch`` (E, n) are errors at the epochs (None: forward filter, zero); ``P_epoch``/``P_next`` the
+    covariances at each epoch and at the end of the interval that follows it."""
+    t = run.imu_b.t_s
+    N = len(t)
+    s = h.start
+    ep = h.epoch_index
+    E = len(ep)
+    idx = np.arange(s, N)
+    e0 = np.searchsorted(ep, idx, side="right") - 1
+    e1 = np.minimum(e0 + 1, E - 1)
+    span = t[ep[e1]] - t[ep[e0]]
+    w = np.where(span > 0, (t[idx] - t[ep[e0]]) / np.where(span > 0, span, 1.0), 0.0)
+    T = model.bias_map()
+    nav = np.zeros((len(idx), model.n))
+    if err_epoch is not None:
+        ahead = err_epoch[e1] + np.where((e1 > e0)[:, None], h.dx[e1], 0.0)
+        nav = (1.0 - w)[:, None] * err_epoch[e0] + w[:, None] * ahead
+    C0 = P_epoch[:, :9, :9]
+    C1 = P_next[:, :9, :9]
+    cov = (1.0 - w)[:, None, None] * C0[e0] + w[:, None, None] * C1[e1]
+    Bv0 = np.einsum("in,enm,im->ei", T, P_epoch, T)
+    Bv1 = np.einsum("in,enm,im->ei", T, P_next, T)
+    bias_var = (1.0 - w)[:, None] * Bv0[e0] + w[:, None] * Bv1[e1]
+    xb = h.xb[e0] + nav
+    states = h.states.copy()
+    biases = xb @ T.T
+    if s > 0:
+        x0 = tuple(states[0])
+        e_start = nav[0]
+        x0c, xb0c = mdl.apply_correction(x0, h.xb[0].copy(), e_start)
+        Pstart = P_epoch[0].copy()
+        pre_states, pre_covs = _back_propagate(run, model, x0c, xb0c, Pstart, s, k_cov)
+        b0 = (xb0c @ T.T)[None, :]
+        states = np.vstack([pre_states, states])
+        nav = np.vstack([np.zeros((s, model.n)), nav])
+        cov = np.concatenate([pre_covs[:, :9, :9], cov])
+        bias_var = np.vstack([np.einsum("in,enm,im->ei", T, pre_covs, T), bias_var])
+        biases = np.vstack([np.repeat(b0, s, axis=0), biases])
+    # apply the navigation errors to the nominal states (vectorised apply_correction)
+    lat, lon, hgt = states[:, 0], states[:, 1], states[:, 2]
+    sl = np.sin(lat)
+    wq = np.sqrt(1.0 - mdl.E2 * sl * sl)
+    RN = mdl.A_M / wq
+    RM = RN * (1.0 - mdl.E2) / wq**2
+    lat_c = lat + nav[:, 0] / (RM + hgt)
+    lon_c = lon + nav[:, 1] / ((RN + hgt) * np.cos(lat))
+    h_c = hgt - nav[:, 2]
+    vel_l = states[:, 3:6] + nav[:, 3:6]
+    R_lb = exp_so3(nav[:, 6:9]) @ states[:, 6:15].reshape(-1, 3, 3)
+    frame = run.frame
+    pos_n = frame.to_n(np.degrees(lat_c), np.degrees(lon_c), h_c)
+    R_nl = frame.R_en0.T @ R_en(lat_c, lon_c)
+    B = np.zeros((N, 9, 9))
+    for k in range(3):
+        B[:, 3 * k:3 * k + 3, 3 * k:3 * k + 3] = R_nl
+    cov_n = B @ cov @ np.swapaxes(B, 1, 2)
+    return Trajectory(t_s=t, pos_n=pos_n, vel_n=np.einsum("kij,kj->ki", R_nl, vel_l),
+                      quat_nb_wxyz=quat_wxyz_from_R(R_nl @ R_lb), cov_nav=0.5 * (cov_n + np.swapaxes(cov_n, 1, 2)),
+                      accel_bias_b=biases[:, 0:3], gyro_bias_b=biases[:, 3:6],
+                      sigma_bias=np.sqrt(np.maximum(bias_var, 0.0)))
+
+
+def _innovations(h: ForwardHistory) -> tuple[Innovations, ...]:
+    out = []
+    for kind, d in h.innovations.items():
+        if d["t"]:
+            out.append(Innovations(kind, np.array(d["t"]), np.array(d["res"]), np.array(d["sig"]),
+                                   np.array(d["nis"]), np.array(d["acc"], bool)))
+    return tuple(out)
+
+
+def solve(run: Run, settings: EkfSettings = EkfSettings(), progress=None) -> SolverOutput:
+    """Error-state EKF (forward) and RTS smoother over ``run``; solutions ``ekf_forward`` and ``ekf_rts``."""
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    use_mag = _uses_mag(run, settings)
+    al = align(run, settings=settings.alignment)
+    model = mdl.make_model(run, settings, use_mag)
+    P0, xb0 = initial_state(al, model, settings, use_mag)
+    timings["alignment"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    h = forward(run, al, settings, model, P0, xb0, use_mag, progress)
+    timings["forward"] = time.perf_counter() - t1
+    dt_med = float(np.median(np.diff(run.imu_b.t_s)))
+    k_cov = max(1, int(round(settings.covariance_interval_s / dt_med)))
+    t2 = time.perf_counter()
+    P_next = np.concatenate([h.P_minus[1:], h.P_plus[-1:]])
+    solutions = {"ekf_forward": _trajectory(run, model, h, None, h.P_plus, P_next, k_cov)}
+    timings["output_forward"] = time.perf_counter() - t2
+    final = "ekf_forward"
+    if settings.rts:
+        t3 = time.perf_counter()
+        e_s, P_s = rts(h, progress)
+        timings["smoother"] = time.perf_counter() - t3
+        t4 = time.perf_counter()
+        solutions["ekf_rts"] = _trajectory(run, model, h, e_s, P_s, P_s, k_cov)
+        timings["output_rts"] = time.perf_counter() - t4
+        final = "ekf_rts"
+    info = {
+        "alignment_method": al.method, "heading_source": al.heading_source,
+        "alignment_index": al.index, "alignment_t_s": al.t_s, "pre_alignment_samples": al.index,
+        "static_samples": int(al.static_mask.sum()), "states": list(model.names),
+        "covariance_epochs": int(len(h.epoch_index)), "covariance_interval_samples": k_cov,
+        "magnetometer_used": use_mag, **{k: int(v) for k, v in h.counts.items()},
+    }
+    if model.dm is not None:
+        info["mag_disturbance_final_uT"] = [float(v) for v in h.xb[-1, model.dm:model.dm + 3]]
+    return SolverOutput(solver="ekf", solutions=solutions, final=final, innovations=_innovations(h),
+                        timings_s=timings, info=info)
+
+
+SETTINGS_CLASS = EkfSettings
