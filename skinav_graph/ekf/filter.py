@@ -50,6 +50,20 @@ class ForwardHistory:
     counts: dict = field(default_factory=dict)
 
 
+def _nis3(s00: float, s01: float, s02: float, s11: float, s12: float, s22: float,
+          n0: float, n1: float, n2: float) -> float:
+    """νᵀ S⁻¹ ν for a symmetric 3x3 S (cofactors; ~30x faster than numpy.linalg on one small block)."""
+    c00 = s11 * s22 - s12 * s12
+    c01 = s02 * s12 - s01 * s22
+    c02 = s01 * s12 - s02 * s11
+    c11 = s00 * s22 - s02 * s02
+    c12 = s01 * s02 - s00 * s12
+    c22 = s00 * s11 - s01 * s01
+    det = s00 * c00 + s01 * c01 + s02 * c02
+    return (n0 * (c00 * n0 + c01 * n1 + c02 * n2) + n1 * (c01 * n0 + c11 * n1 + c12 * n2)
+            + n2 * (c02 * n0 + c12 * n1 + c22 * n2)) / det
+
+
 def _events(run: Run, al: Alignment, settings: EkfSettings, use_mag: bool, start: int):
     """Measurement events: {j: [(kind, i, dt_off), ...]} for the epoch samples (GNSS, zero velocity), the
     magnetometer samples as (sample index, mag index, dt_off) sorted by sample, and the ZARU mean rates."""
@@ -144,6 +158,8 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
     zupt_var = settings.zupt_sigma_mps**2
     gyr_white = mdl.vec3(run.imu_model.gyro_noise_density) ** 2
     gate3 = float(chi2.ppf(settings.gate_probability, 3))
+    gate_mag = float(chi2.ppf(settings.mag_gate_probability, 3))
+    mag_hold_until = -math.inf
     innov = {k: {"t": [], "res": [], "sig": [], "nis": [], "acc": []} for k in ("gnss_pos", "gnss_vel", "mag", "zupt")}
     counts = {"gnss_pos": 0, "gnss_vel": 0, "mag": 0, "zupt": 0, "zaru": 0, "gnss_pos_rejected": 0,
               "gnss_vel_rejected": 0, "mag_rejected": 0, "gnss_pos_forced": 0}
@@ -158,14 +174,29 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
     P_minus[0] = P
     Phi_h[0] = I_n
     xb_h[0] = xb
-    ba = mdl.bias_of(xb, model.ba)
-    bg = mdl.bias_of(xb, model.bg)
-
     f_list = imu.specific_force_b.tolist()
     w_list = imu.angular_rate_b.tolist()
     dt_list = imu.dt_s.tolist()
     t_list = t.tolist()
     transition = Transition(model)
+
+    def rate_at(jj: int, off: float) -> tuple[float, float, float]:
+        """Measured angular rate at t[jj] + off: sample jj is the mean over (t[jj-1], t[jj]], so interpolate
+        linearly between the interval midpoints (the sample's own rate would be off by ω̇ dt/2)."""
+        tq = t_list[jj] + off
+        if jj + 1 < N and tq >= t_list[jj + 1] - 0.5 * dt_list[jj + 1]:
+            lo = jj + 1
+        elif tq >= t_list[jj] - 0.5 * dt_list[jj]:
+            lo = jj
+        else:
+            lo = jj - 1
+        lo = min(max(lo, 1), N - 2)
+        m0 = t_list[lo] - 0.5 * dt_list[lo]
+        m1 = t_list[lo + 1] - 0.5 * dt_list[lo + 1]
+        a = (tq - m0) / (m1 - m0)
+        w0, w1 = w_list[lo], w_list[lo + 1]
+        return (w0[0] + a * (w1[0] - w0[0]), w0[1] + a * (w1[1] - w0[1]), w0[2] + a * (w1[2] - w0[2]))
+
     decay = np.ones(n)
     gm_idx = np.flatnonzero(model.inv_tau > 0)
     states = [x]
@@ -174,25 +205,38 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
     t_prev_epoch = t_list[start]
     R_prev = mdl.R_of(x)
     dV0 = dV1 = dV2 = 0.0
-    bax, bay, baz = float(ba[0]), float(ba[1]), float(ba[2])
-    bgx, bgy, bgz = float(bg[0]), float(bg[1]), float(bg[2])
+    ba, ka, bg, kg = mdl.sensor_correction(xb, model)
+    bax, bay, baz = ba.tolist()
+    kax, kay, kaz = ka.tolist()
+    bgx, bgy, bgz = bg.tolist()
+    kgx, kgy, kgz = kg.tolist()
+    F0 = F1 = F2 = W0 = W1 = W2 = 0.0        # ∫ f_b dt, ∫ ω_b dt over the covariance interval
     mp = 0                                   # next magnetometer event (those at the start go to epoch 1)
     prog_every = max(1, (N - start) // 50)
     for j in range(start + 1, N):
         fj = f_list[j]
         wj = w_list[j]
         x_prev = x
-        x, dv = step_tuple(x, fj[0] - bax, fj[1] - bay, fj[2] - baz, wj[0] - bgx, wj[1] - bgy, wj[2] - bgz,
-                           dt_list[j])
+        dtj = dt_list[j]
+        fx, fy, fz = (fj[0] - bax) * kax, (fj[1] - bay) * kay, (fj[2] - baz) * kaz
+        wx, wy, wz = (wj[0] - bgx) * kgx, (wj[1] - bgy) * kgy, (wj[2] - bgz) * kgz
+        x, dv = step_tuple(x, fx, fy, fz, wx, wy, wz, dtj)
         dV0 += dv[0]
         dV1 += dv[1]
         dV2 += dv[2]
+        F0 += fx * dtj
+        F1 += fy * dtj
+        F2 += fz * dtj
+        W0 += wx * dtj
+        W1 += wy * dtj
+        W2 += wz * dtj
         if j == next_epoch:
             # ---- covariance propagation over the interval since the previous epoch
             tj = t_list[j]
             dt_int = tj - t_prev_epoch
             R_now = mdl.R_of(x)
-            Phi, Qd = transition(dt_int, 0.5 * (R_prev + R_now), (dV0, dV1, dV2), x[0], x[2], x[3:6])
+            Phi, Qd = transition(dt_int, 0.5 * (R_prev + R_now), (dV0, dV1, dV2), x[0], x[2], x[3:6],
+                                 (F0, F1, F2), (W0, W1, W2))
             P = Phi @ P @ Phi.T + Qd
             decay[gm_idx] = np.exp(-model.inv_tau[gm_idx] * dt_int)
             xb = xb * decay
@@ -213,10 +257,11 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
                     RM, RN = mdl.radii(x[0])
                     w_il = np.array([OMEGA_IE_RADPS * cl + x[4] / (RN + x[2]), -x[3] / (RM + x[2]),
                                      -OMEGA_IE_RADPS * sl - x[4] * sl / cl / (RN + x[2])])
-                    jw = j if dt_off <= 0 or j + 1 >= N else j + 1
                     accel_l = np.array([x[3] - x_prev[3], x[4] - x_prev[4], x[5] - x_prev[5]]) / dt_list[j]
-                    nu, H = mdl.gnss_vel_residual(x, xb, model, arm, np.array(w_list[jw]), w_il, accel_l, dt_off,
-                                                  v_l)
+                    wq = rate_at(j, dt_off)
+                    omega = np.array(((wq[0] - bgx) * kgx, (wq[1] - bgy) * kgy, (wq[2] - bgz) * kgz))
+                    nu, H = mdl.gnss_vel_residual(x, xb, model, arm, omega, w_il, accel_l, dt_off, v_l,
+                                                  (kgx, kgy, kgz))
                     groups.append((kind, tj + dt_off, nu, H, gvel_var[i], gate3))
                 else:   # zero velocity (+ zero angular rate)
                     nu, H = mdl.zupt_residual(x, model)
@@ -233,10 +278,12 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
                 while mp < n_mag and mag_j[mp] <= j:
                     js, im, dt_off = mag_j[mp], mag_i[mp], mag_off[mp]
                     xs = x if js == j else states[js - start]
-                    wq = w_list[js if dt_off <= 0 or js + 1 >= N else js + 1]
+                    wq = rate_at(js, dt_off)
                     nu, H = mdl.mag_residual(xs, xb, model, h_l, mag_list[im],
-                                             (wq[0] - bgx, wq[1] - bgy, wq[2] - bgz), dt_off, tj - t_list[js])
-                    groups.append(("mag", t_list[js] + dt_off, nu, H, mag_r, gate3))
+                                             ((wq[0] - bgx) * kgx, (wq[1] - bgy) * kgy, (wq[2] - bgz) * kgz),
+                                             dt_off, tj - t_list[js], (kgx, kgy, kgz))
+                    tm = t_list[js] + dt_off
+                    groups.append(("mag", tm, nu, H, mag_r, -1.0 if tm < mag_hold_until else gate_mag))
                     mp += 1
             dx_tot = np.zeros(n)
             if groups:
@@ -247,19 +294,21 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
                 S = H_all @ M
                 S.flat[::len(r_all) + 1] += r_all
                 ng = len(groups)
-                nu_g = nu_all.reshape(ng, 3)
-                if ng > 1:
-                    ar = np.arange(ng)
-                    blocks = S.reshape(ng, 3, ng, 3)[ar, :, ar, :]
-                    nis = (nu_g * np.linalg.solve(blocks, nu_g[:, :, None])[:, :, 0]).sum(axis=1).tolist()
-                else:
-                    nis = [float(nu_all @ np.linalg.solve(S, nu_all))]
+                Sl = S.tolist()
+                nis = []
+                for q in range(ng):          # each group's own NIS from its 3x3 block of S (scalar, fast)
+                    b = 3 * q
+                    r0, r1, r2 = Sl[b], Sl[b + 1], Sl[b + 2]
+                    nis.append(_nis3(r0[b], r0[b + 1], r0[b + 2], r1[b + 1], r1[b + 2], r2[b + 2],
+                                     nu_all[b], nu_all[b + 1], nu_all[b + 2]))
                 sig = np.sqrt(S.diagonal()).reshape(ng, 3)
                 ok = np.ones(ng, bool)
                 for q, gr in enumerate(groups):
                     kind = gr[0]
                     if gr[5] is not None and nis[q] > gr[5]:
                         ok[q] = False
+                        if kind == "mag" and gr[5] >= 0.0:
+                            mag_hold_until = gr[1] + settings.mag_rejection_hold_s
                     if kind == "zaru":
                         counts["zaru"] += 1
                         continue
@@ -282,7 +331,7 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
                     M = M[:, rows]
                     nu_all = nu_all[rows]
                 if len(nu_all):
-                    K = np.linalg.solve(S, M.T).T
+                    K = M @ np.linalg.inv(S)
                     dx_tot = K @ nu_all
                     # Joseph form (I-KH) P (I-KH)ᵀ + K R Kᵀ, expanded with M = P Hᵀ: O(n² m) instead of O(n³)
                     KMt = K @ M.T
@@ -292,10 +341,12 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
             P_plus[e] = P
             dx_h[e] = dx_tot
             xb_h[e] = xb
-            ba = mdl.bias_of(xb, model.ba)
-            bg = mdl.bias_of(xb, model.bg)
-            bax, bay, baz = float(ba[0]), float(ba[1]), float(ba[2])
-            bgx, bgy, bgz = float(bg[0]), float(bg[1]), float(bg[2])
+            ba, ka, bg, kg = mdl.sensor_correction(xb, model)
+            bax, bay, baz = ba.tolist()
+            kax, kay, kaz = ka.tolist()
+            bgx, bgy, bgz = bg.tolist()
+            kgx, kgy, kgz = kg.tolist()
+            F0 = F1 = F2 = W0 = W1 = W2 = 0.0
             t_prev_epoch = tj
             R_prev = mdl.R_of(x)
             dV0 = dV1 = dV2 = 0.0

@@ -7,18 +7,23 @@ by at most a few 1e-4 rad over a ski course and is rotated into n for output)::
             h_true = h - δp_D
     δv (3)  velocity error, v_true = v + δv
     φ  (3)  attitude error, R_true = Exp(φ) R_est (the cov_nav convention)
-    then, per axis, bias errors (measured = true + bias):
+    then, per axis, bias errors (measured = (1 + s) true + bias):
       bias_model "constant_plus_gauss_markov": accel turn-on constant c_a, gyro c_g, accel GM g_a, gyro GM g_g
             (bias = c + g, the way the sensor model draws them: the constant part neither decays nor forgets)
       bias_model "gauss_markov": one GM state per axis with the total sigma (paper Eq. 2)
-    d_m (3) body-frame magnetic disturbance of Eq. 3 (GM), optional
+    d_m (3) body-frame magnetic disturbance of Eq. 3 (GM: the calibration residual and its slow drift), optional
+    d_f (3) fast magnetic disturbance (GM, τ ≈ the time to pass a local anomaly), optional: what the gate lets
+            through of the anomalies near lifts, pylons or snow guns is correlated over ~1 s, and a filter that
+            treats it as white noise pulls the attitude (and the slow d_m) by it
     e_g (3) time-correlated GNSS position error (GM, NED), optional
+    s_a, s_g (3 + 3) accelerometer and gyro scale-factor errors (random constants), optional: in ski turns the
+            specific force swings by 2–3 g, so 500 ppm turns into a bias-like error of ~0.01 m/s²
 
 Continuous error dynamics (Titterton & Weston / Groves, φ-angle form, terms below 1e-6 /s dropped)::
 
     δṗ = δv
-    δv̇ = -[f_l×] φ - R_lb δb_a - [(2ω_ie + ω_en)×] δv + (2g/R) δp_D e_D
-    φ̇  = -[ω_in×] φ - R_lb δb_g - (∂ω_en/∂v) δv
+    δv̇ = -[f_l×] φ - R_lb (δb_a + diag(f_b) δs_a) - [(2ω_ie + ω_en)×] δv + (2g/R) δp_D e_D
+    φ̇  = -[ω_in×] φ - R_lb (δb_g + diag(ω_b) δs_g) - (∂ω_en/∂v) δv
     ḃ  = -b/τ + w  (GM states; τ = ∞ for the constants)
 
 Discretisation over a covariance interval Δt (a few IMU samples): with A = ∫F dt built from the interval's
@@ -63,8 +68,11 @@ class ErrorModel:
     names: tuple[str, ...]
     ba: tuple[int, ...]            # first index of each 3-block whose sum is the accel bias error
     bg: tuple[int, ...]
-    dm: int | None                 # magnetic disturbance block
+    dm: int | None                 # slow magnetic disturbance block (d_m of Eq. 3)
+    dmf: int | None                # fast magnetic disturbance block (anomalies passed through)
     eg: int | None                 # GNSS correlated error block
+    sa: int | None                 # accelerometer scale-factor block
+    sg: int | None                 # gyro scale-factor block
     inv_tau: np.ndarray            # (n,) 1/τ of each state (0: no decay)
     q_gm: np.ndarray               # (n,) driving-noise density² of each GM state
     q_accel: np.ndarray            # (3,) accel white-noise density² (incl. vibration, scaled)
@@ -113,10 +121,18 @@ def make_model(run: Run, settings: EkfSettings, use_mag: bool) -> ErrorModel:
         sa, sg = m.total_bias_sigma()
         ba.append(block("ba", sa, m.accel_bias_tau_s))
         bg.append(block("bg", sg, m.gyro_bias_tau_s))
-    dm = None
+    dm = dmf = None
     if use_mag and settings.estimate_mag_disturbance:
         mm = run.mag_model
         dm = block("dm", mm.residual_bias_sigma_uT, mm.residual_bias_tau_s)
+    if use_mag and settings.mag_fast_disturbance_sigma_uT > 0:
+        dmf = block("dmf", settings.mag_fast_disturbance_sigma_uT, settings.mag_fast_disturbance_tau_s)
+    sa = sg = None
+    if settings.estimate_scale_factors:
+        if m.accel_scale_factor_sigma > 0:
+            sa = block("sa", m.accel_scale_factor_sigma, inf3)
+        if m.gyro_scale_factor_sigma > 0:
+            sg = block("sg", m.gyro_scale_factor_sigma, inf3)
     eg = None
     g = run.gnss_model
     gm_sigma = np.zeros(3)
@@ -124,7 +140,7 @@ def make_model(run: Run, settings: EkfSettings, use_mag: bool) -> ErrorModel:
         gm_sigma = g.sigma_scale * settings.gnss_sigma_scale * np.array([g.pos_sigma_h_m, g.pos_sigma_h_m,
                                                                           g.pos_sigma_v_m])
         eg = block("eg", gm_sigma, g.pos_tau_s, axes="NED")
-    return ErrorModel(n=len(names), names=tuple(names), ba=tuple(ba), bg=tuple(bg), dm=dm, eg=eg,
+    return ErrorModel(n=len(names), names=tuple(names), ba=tuple(ba), bg=tuple(bg), dm=dm, dmf=dmf, eg=eg, sa=sa, sg=sg,
                       inv_tau=np.array(inv_tau), q_gm=np.array(q_gm), q_accel=scale * vec3(acc_nd) ** 2,
                       q_gyro=scale * vec3(gyr_nd) ** 2, prior_sigma=np.array(prior), gnss_gm_sigma=gm_sigma)
 
@@ -144,6 +160,7 @@ class Transition:
         self._gm = np.flatnonzero(model.inv_tau > 0)
         self._gm_flat = self._gm * (n + 1)
         self._gm_rate = -model.inv_tau[self._gm]
+        self._gm_var = model.q_gm[self._gm] / (2.0 * model.inv_tau[self._gm])
         self._isotropic = bool(np.ptp(model.q_accel) == 0 and np.ptp(model.q_gyro) == 0)
         q = model.q_gm.copy()
         if self._isotropic:
@@ -153,9 +170,11 @@ class Transition:
         self._Qc = np.diag(q)
         self._bias_cols = [(3, i) for i in model.ba] + [(6, i) for i in model.bg]
 
-    def __call__(self, dt: float, R_avg: np.ndarray, dV, lat: float, h: float, vel) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(self, dt: float, R_avg: np.ndarray, dV, lat: float, h: float, vel, fb_int=None, wb_int=None
+                 ) -> tuple[np.ndarray, np.ndarray]:
         """Φ and Q_d over ``dt`` (may be negative: backward prediction, Q_d then for |dt|) with mean attitude
-        ``R_avg`` (R_lb), specific-force increment ``dV`` (l frame) and the state (lat, h, velocity)."""
+        ``R_avg`` (R_lb), specific-force increment ``dV`` (l frame), the state (lat, h, velocity) and, for the
+        scale-factor states, the body-frame increments ∫f_b dt and ∫ω_b dt of the interval."""
         m = self.model
         A = self._A
         RM, RN = radii(lat)
@@ -177,6 +196,10 @@ class Transition:
         Rdt = R_avg * (-dt)
         for r, i in self._bias_cols:
             A[r:r + 3, i:i + 3] = Rdt
+        if m.sa is not None:            # δv̇ = -R_lb diag(f_b) δs_a
+            A[3:6, m.sa:m.sa + 3] = R_avg * (-np.asarray(fb_int))
+        if m.sg is not None:            # φ̇ = -R_lb diag(ω_b) δs_g
+            A[6:9, m.sg:m.sg + 3] = R_avg * (-np.asarray(wb_int))
         A.flat[self._gm_flat] = self._gm_rate * dt
         A2 = A @ A
         Phi = self._I + A + 0.5 * A2 + (A2 @ A) * (1.0 / 6.0)
@@ -191,6 +214,10 @@ class Transition:
             AQ = A @ Qc
         # backwards (dt < 0) this is ∫₀^|dt| Φ(-s) Q_c Φ(-s)ᵀ ds to the same order: A carries the sign
         Qd = Qc * adt + (AQ + AQ.T) * (0.5 * adt) + (AQ @ A.T) * (adt / 3.0)
+        # the GM states on their own are exact: φ = exp(-Δt/τ), σ_w² = σ²(1 - φ²) (σ² = q τ / 2)
+        phi = np.exp(self._gm_rate * dt)
+        Phi.flat[self._gm_flat] = phi
+        Qd.flat[self._gm_flat] = self._gm_var * np.abs(1.0 - phi * phi)
         return Phi, Qd
 
 
@@ -232,6 +259,25 @@ def apply_correction(x: tuple, xb: np.ndarray, dx: np.ndarray) -> tuple[tuple, n
              e10 * r00 + e11 * r10 + e12 * r20, e10 * r01 + e11 * r11 + e12 * r21, e10 * r02 + e11 * r12 + e12 * r22,
              e20 * r00 + e21 * r10 + e22 * r20, e20 * r01 + e21 * r11 + e22 * r21, e20 * r02 + e21 * r12 + e22 * r22),
             xb)
+
+
+def state_difference(x_true: tuple, x_est: tuple) -> np.ndarray:
+    """Navigation error (δp NED m, δv, φ) with x_true = apply_correction(x_est, ·, error): the inverse of
+    :func:`apply_correction` (first order in position, exact in attitude)."""
+    lat, h = x_est[0], x_est[2]
+    RM, RN = radii(lat)
+    dp = ((x_true[0] - lat) * (RM + h), (x_true[1] - x_est[1]) * (RN + h) * math.cos(lat), -(x_true[2] - h))
+    dv = np.array(x_true[3:6]) - np.array(x_est[3:6])
+    from ..rotations import log_so3
+    phi = log_so3(R_of(x_true) @ R_of(x_est).T)
+    return np.concatenate([dp, dv, phi])
+
+
+def sensor_correction(xb: np.ndarray, m: ErrorModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(accel bias, 1/(1+s_a), gyro bias, 1/(1+s_g)): corrected = (measured - bias) / (1 + scale factor)."""
+    ka = 1.0 / (1.0 + xb[m.sa:m.sa + 3]) if m.sa is not None else np.ones(3)
+    kg = 1.0 / (1.0 + xb[m.sg:m.sg + 3]) if m.sg is not None else np.ones(3)
+    return bias_of(xb, m.ba), ka, bias_of(xb, m.bg), kg
 
 
 def bias_of(xb: np.ndarray, blocks: tuple[int, ...]) -> np.ndarray:
@@ -281,25 +327,29 @@ def gnss_pos_residual(x: tuple, xb: np.ndarray, m: ErrorModel, arm_b: np.ndarray
     return nu, H
 
 
-def gnss_vel_residual(x: tuple, xb: np.ndarray, m: ErrorModel, arm_b: np.ndarray, omega_b_meas: np.ndarray,
-                      w_il_l: np.ndarray, accel_l: np.ndarray, dt_off: float, vel_meas_l: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """Antenna velocity v + R_lb (ω_lb × arm) at the fix time (+ acceleration × dt_off)."""
+def gnss_vel_residual(x: tuple, xb: np.ndarray, m: ErrorModel, arm_b: np.ndarray, omega_b: np.ndarray,
+                      w_il_l: np.ndarray, accel_l: np.ndarray, dt_off: float, vel_meas_l: np.ndarray,
+                      kg=(1.0, 1.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Antenna velocity v + R_lb (ω_lb × arm) at the fix time (+ acceleration × dt_off); ``omega_b`` is the
+    corrected ω_ib = (ω_m - b_g) ⊙ kg with kg = 1/(1 + s_g)."""
     R = R_of(x)
-    omega = omega_b_meas - bias_of(xb, m.bg) - R.T @ w_il_l
+    omega = omega_b - R.T @ w_il_l
     lever = R @ np.array(_cross(omega, arm_b))
     nu = vel_meas_l - (np.array(x[3:6]) + lever + accel_l * dt_off)
     H = np.zeros((3, m.n))
     H[0, 3] = H[1, 4] = H[2, 5] = 1.0
     H[:, 6:9] = -skew3(lever)
-    Hb = R @ skew3(arm_b)
+    Hb = (R @ skew3(arm_b)) * np.asarray(kg)     # ∂(R (ω × a))/∂b_g, ∂ω/∂b_g = -diag(kg)
     for i in m.bg:
         H[:, i:i + 3] = Hb
+    if m.sg is not None:                         # ∂ω/∂s_g = -diag(ω kg)
+        H[:, m.sg:m.sg + 3] = Hb * omega_b
     return nu, H
 
 
 def mag_residual(x: tuple, xb: np.ndarray, m: ErrorModel, h_l: tuple, field_b: np.ndarray,
-                 omega_b: tuple, dt_off: float, lag_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                 omega_b: tuple, dt_off: float, lag_s: float = 0.0, kg=(1.0, 1.0, 1.0)
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 3: z = R_lbᵀ h_l - d_m, with ``x`` the nominal state at the IMU sample nearest the mag sample and
     the body turned by ω dt_off to the mag sample's time. ``lag_s`` > 0 when the update is applied to the
     error state of a later epoch: φ then was φ_epoch + R_lb δb_g lag (φ̇ = -R_lb δb_g).
@@ -328,9 +378,19 @@ def mag_residual(x: tuple, xb: np.ndarray, m: ErrorModel, h_l: tuple, field_b: n
         for i in m.bg:
             H[:, i:i + 3] = Hb
     nu = np.array((field_b[0] - px, field_b[1] - py, field_b[2] - pz))
-    if m.dm is not None:
-        nu += xb[m.dm:m.dm + 3]
-        H[0, m.dm] = H[1, m.dm + 1] = H[2, m.dm + 2] = -1.0
+    for i in (m.dm, m.dmf):
+        if i is not None:
+            nu += xb[i:i + 3]
+            H[0, i] = H[1, i + 1] = H[2, i + 2] = -1.0
+    if dt_off != 0.0:
+        # pred = Exp(-ω dt_off) R_lbᵀ h: its φ columns turn with it, and ω carries the gyro corrections
+        Wt = skew3((ox, oy, oz))
+        H[:, 6:9] -= Wt @ H[:, 6:9]
+        Hw = skew3((bx, by, bz)) * (-dt_off) * np.asarray(kg)   # ∂pred/∂ω = [hb×] dt_off, ∂ω/∂b = -diag(kg)
+        for i in m.bg:
+            H[:, i:i + 3] += Hw
+        if m.sg is not None:
+            H[:, m.sg:m.sg + 3] += Hw * np.asarray(omega_b)
     return nu, H
 
 

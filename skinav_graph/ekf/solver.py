@@ -90,7 +90,7 @@ def initial_state(al: Alignment, model: ErrorModel, settings: EkfSettings, use_m
         xb[ig:ig + 3] = W * s_hat[col - 9:col - 6]
     del sa_c, sg_c
     P = M @ C @ M.T + noise
-    for blk in (model.dm, model.eg):
+    for blk in (model.dm, model.dmf, model.eg, model.sa, model.sg):
         if blk is not None:
             P[blk:blk + 3, blk:blk + 3] = np.diag(cons[blk:blk + 3])
     return 0.5 * (P + P.T), xb
@@ -102,10 +102,9 @@ def _back_propagate(run: Run, model: ErrorModel, x0: tuple, xb: np.ndarray, P0: 
     backwards in time (a step with -dt is the exact inverse of a step; see strapdown.step_tuple) and the
     covariance predicted backwards with Φ(-Δt) and the process noise of |Δt|."""
     imu = run.imu_b
-    ba = mdl.bias_of(xb, model.ba)
-    bg = mdl.bias_of(xb, model.bg)
-    f = (imu.specific_force_b[:start + 1] - ba).tolist()
-    w = (imu.angular_rate_b[:start + 1] - bg).tolist()
+    ba, ka, bg, kg = mdl.sensor_correction(xb, model)
+    f = ((imu.specific_force_b[:start + 1] - ba) * ka).tolist()
+    w = ((imu.angular_rate_b[:start + 1] - bg) * kg).tolist()
     dt = imu.dt_s[:start + 1].tolist()
     states = np.empty((start, 15))
     covs = np.empty((start, model.n, model.n))
@@ -114,16 +113,21 @@ def _back_propagate(run: Run, model: ErrorModel, x0: tuple, xb: np.ndarray, P0: 
     P = P0.copy()
     R_prev = mdl.R_of(x)
     dV = np.zeros(3)
+    fb = np.zeros(3)
+    wb = np.zeros(3)
     t_acc = 0.0
     for j in range(start, 0, -1):
         x, dv = step_tuple(x, *f[j], *w[j], -dt[j])
         dV += dv
+        fb -= np.asarray(f[j]) * dt[j]
+        wb -= np.asarray(w[j]) * dt[j]
         t_acc += dt[j]
         if (start - j + 1) % k_cov == 0 or j == 1:
             R_now = mdl.R_of(x)
-            Phi, Qd = transition(-t_acc, 0.5 * (R_prev + R_now), dV, x[0], x[2], x[3:6])
+            Phi, Qd = transition(-t_acc, 0.5 * (R_prev + R_now), dV, x[0], x[2], x[3:6], fb, wb)
             P = Phi @ P @ Phi.T + Qd
             R_prev, dV, t_acc = R_now, np.zeros(3), 0.0
+            fb, wb = np.zeros(3), np.zeros(3)
         states[j - 1] = x
         covs[j - 1] = P
     return states, covs
@@ -240,6 +244,10 @@ def solve(run: Run, settings: EkfSettings = EkfSettings(), progress=None) -> Sol
     }
     if model.dm is not None:
         info["mag_disturbance_final_uT"] = [float(v) for v in h.xb[-1, model.dm:model.dm + 3]]
+    if model.sa is not None:
+        info["accel_scale_factor_ppm"] = [float(v) * 1e6 for v in h.xb[-1, model.sa:model.sa + 3]]
+    if model.sg is not None:
+        info["gyro_scale_factor_ppm"] = [float(v) * 1e6 for v in h.xb[-1, model.sg:model.sg + 3]]
     return SolverOutput(solver="ekf", solutions=solutions, final=final, innovations=_innovations(h),
                         timings_s=timings, info=info)
 
