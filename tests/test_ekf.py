@@ -1,0 +1,179 @@
+"""EKF + RTS on simulated giant-slalom runs: exactness, consistency, gating, outages, magnetometer off."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from skinav_graph.data import GnssFixes, OutageWindow, apply_outages
+from skinav_graph.ekf import EkfSettings, solve
+from skinav_graph.errors import ConfigError
+from skinav_graph.rotations import attitude_error_n
+from skinav_graph.settings import from_mapping
+from skinav_graph.sim import SimulationSettings, simulate
+
+from synthetic_runs import constant_attitude_run
+
+SEEDS = (1, 2, 3)
+
+
+def _motion(run):
+    t = run.reference.t_s
+    return (t >= run.motion_start_s) & (t <= run.motion_end_s)
+
+
+def _errors(run, traj):
+    ref = run.reference
+    return np.hstack([traj.pos_n - ref.pos_n, traj.vel_n - ref.vel_n, attitude_error_n(traj.R_nb, ref.R_nb)])
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    out = []
+    for seed in SEEDS:
+        run = simulate("giant_slalom", seed=seed)
+        out.append((run, solve(run)))
+    return out
+
+
+def test_noise_free_run_recovers_the_truth():
+    run = simulate("giant_slalom", seed=1, settings=SimulationSettings(sensor_errors=False))
+    res = solve(run)
+    assert set(res.solutions) == {"ekf_forward", "ekf_rts"} and res.final == "ekf_rts"
+    m = _motion(run)
+    for name, traj in res.solutions.items():
+        assert np.array_equal(traj.t_s, run.imu.t_s)
+        e = np.abs(_errors(run, traj)[m]).max(axis=0)
+        # measured: ~0.2 mm, 0.2 mm/s, 1e-4 deg; the bounds leave room for the approximations of Φ
+        assert e[:3].max() < 2e-3 and e[3:6].max() < 2e-3 and np.degrees(e[6:]).max() < 2e-3, (name, e)
+        assert np.abs(traj.accel_bias_b[m] - run.reference.accel_bias_b[m]).max() < 1e-3
+        assert np.abs(traj.gyro_bias_b[m] - run.reference.gyro_bias_b[m]).max() < 1e-5
+    assert res.info["alignment_method"] == "static_mag"
+    assert res.info["gnss_pos_rejected"] == 0 and res.info["mag_rejected"] == 0
+
+
+def test_noisy_runs_are_consistent_and_smoothing_helps(noisy):
+    """Pooled over seeds 1-3: RMS(error/σ) of each of the 9 components (pos N,E,D, vel N,E,D, φ_n N,E,D —
+    attitude as the n-frame error angle of the cov_nav convention) in [0.5, 1.5], for the smoother and the
+    forward filter; the smoother's RMS error below the forward filter's in every component.
+
+    Pooled because the GNSS position error is a Gauss–Markov process with τ = 30 s: a 60 s run holds only
+    two or three independent realisations of it, so one run's RMS(error/σ) scatters by ±40 %."""
+    z2 = {"ekf_forward": [], "ekf_rts": []}
+    se = {"ekf_forward": [], "ekf_rts": []}
+    for run, res in noisy:
+        m = _motion(run)
+        for name, traj in res.solutions.items():
+            e = _errors(run, traj)[m]
+            z2[name].append((e / traj.sigma_nav[m]) ** 2)
+            se[name].append(e**2)
+    z = {k: np.sqrt(np.concatenate(v).mean(axis=0)) for k, v in z2.items()}
+    rms = {k: np.sqrt(np.concatenate(v).mean(axis=0)) for k, v in se.items()}
+    print("RMS(e/σ) rts", np.round(z["ekf_rts"], 2), "forward", np.round(z["ekf_forward"], 2))
+    for name in z:
+        assert np.all((z[name] > 0.5) & (z[name] < 1.5)), (name, z[name])
+    assert np.all(rms["ekf_rts"] < rms["ekf_forward"]), (rms["ekf_rts"], rms["ekf_forward"])
+    # accuracy at the paper's level or better (its Table 4: 0.27/0.23/0.51 m, 0.19/0.17/0.24 m/s, 2.5-3.2°)
+    assert np.all(rms["ekf_rts"][:3] < 0.5) and np.all(rms["ekf_rts"][3:6] < 0.1)
+    assert np.all(np.degrees(rms["ekf_rts"][6:]) < 0.5)
+
+
+def test_gnss_innovations_match_their_predicted_covariance(noisy):
+    for run, res in noisy:
+        for kind in ("gnss_pos", "gnss_vel"):
+            inn = res.innovations_of(kind)
+            assert len(inn) >= len(run.gnss) - 1 and inn.accepted.all()
+            # mean NIS of a 3-dof innovation: 3; with the GM error modelled the epochs are correlated, so the
+            # bounds are wider than the 99 % chi-square bounds of independent epochs ([2.6, 3.4] here)
+            assert 2.2 < inn.nis.mean() < 3.8, (kind, inn.nis.mean())
+            assert np.allclose(inn.residual.shape, (len(inn), 3))
+        mag = res.innovations_of("mag")
+        assert 1.0 < mag.nis[mag.accepted].mean() < 4.0
+        assert res.innovations_of("zupt") is not None and res.info["zupt"] > 1000
+        assert res.info["alignment_method"] == "static_mag"
+
+
+def test_gating_rejects_an_injected_outlier_and_records_it(noisy):
+    run, res = noisy[0]
+    g = run.gnss
+    k = int(np.searchsorted(g.t_s, run.motion_start_s + 25.0))
+    pos = run.gnss_pos_n.copy()
+    pos[k, 0] += 30.0
+    lat, lon, h = run.frame.to_geodetic(pos)
+    bad = dataclasses.replace(g, lat_deg=lat, lon_deg=lon, height_m=h)
+    res_bad = solve(run.replace(gnss=bad))
+    inn = res_bad.innovations_of("gnss_pos")
+    i = int(np.argmin(np.abs(inn.t_s - g.t_s[k])))
+    assert not inn.accepted[i] and inn.residual[i, 0] > 29.0 and inn.nis[i] > 1000
+    assert inn.accepted.sum() == len(inn) - 1
+    assert res_bad.info["gnss_pos_rejected"] == 1
+    # the velocity of that fix is untouched and still used; the solution is the same as without the outlier
+    d = np.abs(res_bad.trajectory.pos_n - res.trajectory.pos_n).max()
+    assert d < 0.05, d
+
+
+def test_ten_second_outage_after_the_start(noisy):
+    run, res = noisy[0]
+    t0 = run.motion_start_s + 10.0
+    window = OutageWindow(t0, t0 + 10.0)
+    kept, withheld = apply_outages(run.gnss, (window,))
+    res_out = solve(run.replace(gnss=kept, outages=(window,), gnss_withheld=withheld))
+    t = run.reference.t_s
+    inside = window.contains(t)
+    e_rts = _errors(run, res_out.solutions["ekf_rts"])
+    e_fwd = _errors(run, res_out.solutions["ekf_forward"])
+    max_rts = np.abs(e_rts[inside, :3]).max()
+    max_fwd = np.abs(e_fwd[inside, :3]).max()
+    print(f"10 s outage: max position error forward {max_fwd:.2f} m, rts {max_rts:.2f} m")
+    assert max_rts < 1.0 and max_rts < max_fwd
+    sig = res_out.solutions["ekf_forward"].sigma_nav[:, 0]
+    assert sig[inside][-1] > 3 * sig[inside][0]              # the forward sigma grows through the gap
+    z = np.sqrt(((e_rts[inside] / res_out.solutions["ekf_rts"].sigma_nav[inside]) ** 2).mean(axis=0))
+    assert np.all(z[:6] < 2.0), z
+
+
+def test_magnetometer_off(noisy):
+    run, res = noisy[0]
+    for variant in (run.replace(mag=None, mag_model=None, mag_calibration=None), run):
+        settings = EkfSettings() if variant.mag is None else EkfSettings(use_magnetometer=False)
+        r = solve(variant, settings)
+        assert r.info["magnetometer_used"] is False and r.innovations_of("mag") is None
+        m = _motion(run)
+        e = _errors(run, r.trajectory)[m]
+        z = np.sqrt(((e / r.trajectory.sigma_nav[m]) ** 2).mean(axis=0))
+        assert np.degrees(np.sqrt((e[:, 6:] ** 2).mean(axis=0))).max() < 0.5
+        assert np.all(z < 1.8), z
+    # without any magnetometer the heading comes from the GNSS course; with one switched off only in the
+    # filter, the alignment still takes its heading from it
+    assert solve(run.replace(mag=None, mag_model=None, mag_calibration=None)).info["alignment_method"] == \
+        "static_course"
+
+
+def test_alignment_in_motion_propagates_back_to_the_first_sample():
+    """No static phase: the initial state is at the first GNSS epoch faster than 1.5 m/s, the samples before
+    it come from the strapdown run backwards from the (smoothed) initial state."""
+    c = math.radians(30.0)
+    a = np.array([math.cos(c), math.sin(c), 0.05])
+    run, tr = constant_attitude_run(rpy_deg=(3.0, -4.0, 30.0), with_mag=False, static_s=0.0, accel_s=20.0,
+                                    accel_n=a, v0_n=0.8 * a / np.linalg.norm(a[:2]))
+    res = solve(run)
+    assert res.info["alignment_method"] == "gnss_course" and res.info["pre_alignment_samples"] == 100
+    for traj in res.solutions.values():
+        assert len(traj) == len(run.imu)
+        dp = np.abs(traj.pos_n - tr["pos_n"]).max()
+        dv = np.abs(traj.vel_n - tr["vel_n"]).max()
+        da = np.degrees(np.abs(attitude_error_n(traj.R_nb, np.broadcast_to(tr["R_nb"], traj.R_nb.shape))).max())
+        assert dp < 0.02 and dv < 0.01 and da < 0.1, (dp, dv, da)
+        s = traj.sigma_nav
+        assert np.all(np.isfinite(s)) and s[0, 0] >= s[100, 0]      # sigma grows backwards from the start
+
+
+def test_settings_are_validated():
+    with pytest.raises(ConfigError, match="did you mean 'gate_probability'"):
+        from_mapping(EkfSettings, {"gate_probabilty": 0.99}, key_path="solve.ekf")
+    with pytest.raises(ConfigError, match="solve.ekf.bias_model"):
+        from_mapping(EkfSettings, {"bias_model": "random_walk"}, key_path="solve.ekf")
+    with pytest.raises(ConfigError, match="solve.ekf.alignment.static_window_s"):
+        from_mapping(EkfSettings, {"alignment": {"static_window_s": -1.0}}, key_path="solve.ekf")
+    s = from_mapping(EkfSettings, {"zupt": False, "alignment": {"course_min_speed_mps": 3.0}})
+    assert s.zupt is False and s.alignment.course_min_speed_mps == 3.0
