@@ -91,14 +91,20 @@ def cmd_solve(args) -> int:
     return 0
 
 
+_UNITS = {"e": "m", "n": "m", "h": "m", "horizontal": "m", "3d": "m", "ve": "m/s", "vn": "m/s", "vd": "m/s",
+          "roll": "deg", "pitch": "deg", "heading": "deg"}
+
+
 def _metrics_table(metrics: dict) -> str:
-    keys = ("e", "n", "h", "ve", "vn", "vd", "roll", "pitch", "heading")
-    lines = ["RMS over the motion part    " + " ".join(f"{k:>7s}" for k in keys),
-             "                            " + " ".join(f"{u:>7s}" for u in ("m", "m", "m", "m/s", "m/s", "m/s", "deg", "deg", "deg"))]
+    keys = [k for k in _UNITS if k in next(iter(metrics.values()))["rms"]]
+    first = next(iter(metrics.values()))
+    title = "RMS over the motion part" if "ve" in keys else f"RMS against {first.get('reference', 'the reference')}"
+    lines = [f"{title:28s}" + " ".join(f"{k:>10s}" for k in keys),
+             " " * 28 + " ".join(f"{_UNITS[k]:>10s}" for k in keys)]
     for name, m in metrics.items():
-        lines.append(f"  {name:26s}" + " ".join(f"{m['rms'][k]:7.3f}" for k in keys))
+        lines.append(f"  {name:26s}" + " ".join(f"{m['rms'][k]:10.3f}" for k in keys))
         if "outage_max" in m:
-            lines.append(f"  {'  max inside outages':26s}" + " ".join(f"{m['outage_max'][k]:7.3f}" for k in keys))
+            lines.append(f"  {'  max inside outages':26s}" + " ".join(f"{m['outage_max'][k]:10.3f}" for k in keys))
     return "\n".join(lines)
 
 

@@ -222,6 +222,8 @@ class Evaluation:
                                        open_low=True)
     interpolation: str = setting("cubic", doc="interpolation of the reference to the solution times",
                                  choices=("cubic", "linear"))
+    points_max_quality: int = setting(1, doc="without a reference trajectory: score positions on the withheld GNSS "
+                                             "fixes of at least this quality (RTKLIB flag, 1 = fixed)", range=(1, 6))
 
 
 @dataclass(frozen=True)

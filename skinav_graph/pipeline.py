@@ -128,7 +128,28 @@ def evaluate_outputs(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfig,
                      evaluations: dict | None = None) -> dict:
     """metrics.json content: one entry per named solution, in the documented stable layout."""
     evs = evaluate_solutions(run, outputs, cfg) if evaluations is None else evaluations
-    return {name: ev.metrics for name, ev in evs.items()}
+    if evs or run.reference is not None:
+        return {name: ev.metrics for name, ev in evs.items()}
+    return point_metrics(run, outputs, cfg)
+
+
+def point_metrics(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfig) -> dict:
+    """Without a reference trajectory: score positions on the GNSS fixes withheld by the outage windows whose
+    quality is good enough to be a reference (RTK fixed by default) — the real-data protocol."""
+    if run.gnss_withheld is None:
+        return {}
+    from .evaluate import evaluate_points
+    ref = run.gnss_withheld.select(run.gnss_withheld.quality <= cfg.evaluation.points_max_quality)
+    if len(ref) == 0:
+        return {}
+    pos = ref.pos_n(run.frame)
+    out = {}
+    for o in outputs.values():
+        for name, traj in o.solutions.items():
+            m = evaluate_points(traj, ref.t_s, pos, lever_arm_b_m=run.lever_arm_b_m, windows=run.outages,
+                                interpolation=cfg.evaluation.interpolation).metrics
+            out[name] = {"reference": f"withheld GNSS fixes of quality <= {cfg.evaluation.points_max_quality}", **m}
+    return out
 
 
 @dataclass(frozen=True)

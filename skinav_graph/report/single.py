@@ -88,7 +88,9 @@ def run_summary_rows(run: Run, outputs: Mapping[str, SolverOutput]) -> list[list
         rows.append(["reference", f"{len(ref)} samples, {ref.t_s[0]:.2f}–{ref.t_s[-1]:.2f} s"
                      + ("; with sensor biases" if ref.gyro_bias_b is not None else "")])
     else:
-        rows.append(["reference", "none: no errors can be computed"])
+        withheld = 0 if run.gnss_withheld is None else len(run.gnss_withheld)
+        rows.append(["reference", f"no trajectory; positions scored on {withheld} GNSS fixes withheld in outages"
+                     if withheld else "none: no errors can be computed"])
     rows.append(["gates", "none" if run.gates is None else f"{len(run.gates)} ({run.gates.names[0]} … {run.gates.names[-1]})"])
     if run.motion_start_s is not None or run.motion_end_s is not None:
         ms = t[0] if run.motion_start_s is None else run.motion_start_s
@@ -206,9 +208,14 @@ def build_report(run: Run, outputs: Mapping[str, SolverOutput], metrics: dict, *
     doc.heading("Errors against the reference")
     if metrics:
         ms, me = run.motion_start_s, run.motion_end_s
-        doc.paragraph("Scored over the motion window"
-                      + (f" {fmt(ms, 2)}–{fmt(me, 2)} s" if ms is not None or me is not None else " (the whole overlap)")
-                      + ". Maxima inside outages are taken over the outage windows only.")
+        point_ref = next(iter(metrics.values())).get("reference")
+        if point_ref:     # no reference trajectory: positions only, on the withheld fixes (the real-data protocol)
+            doc.paragraph(f"Positions scored against the {point_ref} (antenna positions, through the lever arm); "
+                          "there is no velocity or attitude reference.")
+        else:
+            doc.paragraph("Scored over the motion window"
+                          + (f" {fmt(ms, 2)}–{fmt(me, 2)} s" if ms is not None or me is not None else " (the whole overlap)")
+                          + ". Maxima inside outages are taken over the outage windows only.")
         doc.table(["RMS"] + _KEY_HEADERS, _metric_rows(metrics, "rms"))
         doc.table(["max |error|"] + _KEY_HEADERS, _metric_rows(metrics, "max"))
         if any("outage_max" in m for m in metrics.values()):
