@@ -114,21 +114,42 @@ def run_solvers(run: Run, names: tuple[str, ...], settings: dict, progress: Prog
     return outputs
 
 
-def evaluate_outputs(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfig) -> dict:
+def evaluate_solutions(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfig) -> dict:
+    """One :class:`~skinav_graph.evaluate.Evaluation` per named solution ({} without a reference): computed
+    once, their metrics go to metrics.json and their error series to the report."""
+    from .evaluate import evaluate_solutions as _evaluate
+    solutions = {name: traj for out in outputs.values() for name, traj in out.solutions.items()}
+    e = cfg.evaluation
+    return _evaluate(run, solutions, estimate_boresight=e.boresight, estimate_time_offset=e.time_offset,
+                     max_time_offset_s=e.max_time_offset_s, interpolation=e.interpolation)
+
+
+def evaluate_outputs(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfig,
+                     evaluations: dict | None = None) -> dict:
     """metrics.json content: one entry per named solution, in the documented stable layout."""
-    if run.reference is None:
+    evs = evaluate_solutions(run, outputs, cfg) if evaluations is None else evaluations
+    if evs or run.reference is not None:
+        return {name: ev.metrics for name, ev in evs.items()}
+    return point_metrics(run, outputs, cfg)
+
+
+def point_metrics(run: Run, outputs: dict[str, SolverOutput], cfg: RunConfig) -> dict:
+    """Without a reference trajectory: score positions on the GNSS fixes withheld by the outage windows whose
+    quality is good enough to be a reference (RTK fixed by default) — the real-data protocol."""
+    if run.gnss_withheld is None:
         return {}
-    from .evaluate import evaluate
-    metrics = {}
-    for out in outputs.values():
-        for sol_name, traj in out.solutions.items():
-            ev = evaluate(traj, run.reference, motion_window=(run.motion_start_s, run.motion_end_s),
-                          windows=run.outages, estimate_boresight=cfg.evaluation.boresight,
-                          estimate_time_offset=cfg.evaluation.time_offset,
-                          max_time_offset_s=cfg.evaluation.max_time_offset_s,
-                          interpolation=cfg.evaluation.interpolation)
-            metrics[sol_name] = ev.metrics
-    return metrics
+    from .evaluate import evaluate_points
+    ref = run.gnss_withheld.select(run.gnss_withheld.quality <= cfg.evaluation.points_max_quality)
+    if len(ref) == 0:
+        return {}
+    pos = ref.pos_n(run.frame)
+    out = {}
+    for o in outputs.values():
+        for name, traj in o.solutions.items():
+            m = evaluate_points(traj, ref.t_s, pos, lever_arm_b_m=run.lever_arm_b_m, windows=run.outages,
+                                interpolation=cfg.evaluation.interpolation).metrics
+            out[name] = {"reference": f"withheld GNSS fixes of quality <= {cfg.evaluation.points_max_quality}", **m}
+    return out
 
 
 @dataclass(frozen=True)
@@ -138,6 +159,7 @@ class SolveResult:
     metrics: dict
     out_dir: Path
     files: tuple[str, ...]
+    evaluations: dict = dataclasses.field(default_factory=dict)
 
 
 def _json_default(o):
@@ -179,10 +201,12 @@ def solve_config(config_path: str | Path, *, solvers: tuple[str, ...] | None = N
 
     run = prepare_run(load_run(cfg, config_path), cfg)
     outputs = run_solvers(run, names, settings, progress)
-    metrics = evaluate_outputs(run, outputs, cfg)
-    files = out_io.write_solve_outputs(out, run, outputs, metrics, resolved_yaml(cfg), cfg, progress=progress)
-    return SolveResult(run, outputs, metrics, out, files)
+    evaluations = evaluate_solutions(run, outputs, cfg)
+    metrics = evaluate_outputs(run, outputs, cfg, evaluations)
+    files = out_io.write_solve_outputs(out, run, outputs, metrics, resolved_yaml(cfg), cfg, progress=progress,
+                                       evaluations=evaluations)
+    return SolveResult(run, outputs, metrics, out, files, evaluations)
 
 
-__all__ = ["SOLVERS", "solve_config", "prepare_run", "run_solvers", "evaluate_outputs", "detect_motion",
-           "outage_windows", "SkinavError", "dumps_json"]
+__all__ = ["SOLVERS", "solve_config", "prepare_run", "run_solvers", "evaluate_solutions", "evaluate_outputs",
+           "detect_motion", "outage_windows", "SkinavError", "dumps_json"]

@@ -3,10 +3,11 @@ errors), with its consistency (NEES, normalized errors) from the solution's own 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Mapping
 
 import numpy as np
 
-from ..data import OutageWindow, Trajectory
+from ..data import OutageWindow, Run, Trajectory
 from ..errors import DataError
 from ..rotations import euler_from_R
 from . import align
@@ -129,3 +130,29 @@ def evaluate(solution: Trajectory, reference: Trajectory, *,
     metrics["window_s"] = [json_float(tw[0]), json_float(tw[-1])]
     in_window.setflags(write=False)
     return Evaluation(errors, in_window, metrics, R_ref_sol, offset, nees_values)
+
+
+def evaluate_solutions(run: Run, solutions: Mapping[str, Trajectory], **options) -> dict[str, Evaluation]:
+    """:func:`evaluate` of each named solution against ``run.reference`` over the run's motion window, with
+    maxima inside the run's outage windows; ``options`` are evaluate's (estimate_boresight, interpolation, ...).
+    {} when the run has no reference. The pipeline computes these once: metrics.json holds their ``metrics``
+    and the report plots their error series."""
+    if run.reference is None:
+        return {}
+    return {name: evaluate(traj, run.reference, motion_window=(run.motion_start_s, run.motion_end_s),
+                           windows=run.outages, **options)
+            for name, traj in solutions.items()}
+
+
+def evaluation_options(metrics_entry: Mapping | None) -> dict:
+    """Options for :func:`evaluate` that reproduce the alignment a metrics.json entry reports: a boresight is
+    estimated when the entry has a non-zero one, a time offset when it has one (for callers that have the
+    metrics but not the evaluations: the recording, the report)."""
+    m = metrics_entry if isinstance(metrics_entry, Mapping) else {}
+    bore = np.asarray([np.nan if v is None else v for v in m.get("boresight_deg") or [0.0]], float)
+    offset = m.get("time_offset_s")
+    offset = 0.0 if offset is None or not np.isfinite(offset) else float(offset)
+    opts = {"estimate_boresight": bool(np.any(np.nan_to_num(bore) != 0.0)), "estimate_time_offset": offset != 0.0}
+    if offset != 0.0:
+        opts["max_time_offset_s"] = max(0.2, 1.5 * abs(offset))
+    return opts
