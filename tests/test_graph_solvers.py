@@ -180,3 +180,17 @@ def test_bad_settings_raise_config_errors(noisy_runs):
         from_mapping(GraphSettings, {"bias_model": "brownian"}, key_path="solve.graph")
     with pytest.raises(ConfigError, match="fixed_lag_s"):
         solve_fixed_lag(noisy_runs[1], GraphSettings(fixed_lag_s=2.0, keyframe_interval_s=1.0))
+
+
+def test_batch_graph_is_at_least_as_accurate_as_ekf_rts(noisy_runs, batch_outputs):
+    """3-D RMS of position, velocity and attitude over the motion, averaged over the two seeds."""
+    from skinav_graph.ekf import EkfSettings, solve as ekf_solve
+
+    def rms3(run, traj):
+        e, m = _errors(run, traj)
+        return np.array([np.sqrt((e[m, a:a + 3] ** 2).sum(axis=1).mean()) for a in (0, 3, 6)])
+
+    graph = np.mean([rms3(run, batch_outputs[seed].trajectory) for seed, run in noisy_runs.items()], axis=0)
+    ekf = np.mean([rms3(run, ekf_solve(run, EkfSettings()).solutions["ekf_rts"]) for run in noisy_runs.values()],
+                  axis=0)
+    assert np.all(graph <= ekf), (graph, ekf)
