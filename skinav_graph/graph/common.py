@@ -154,9 +154,18 @@ def read_aux(model: GraphModel, values: gtsam.Values, into: KeyframeStates, fixe
 
 
 def isam2_params(s: GraphSettings) -> gtsam.ISAM2Params:
+    """QR (Cholesky fails on these graphs, DESIGN §4). Relinearization thresholds per variable kind: the
+    attitude is what the nonlinear factors are sensitive to; biases, GNSS and magnetometer states enter
+    linearly (exact linear factors) and never need it."""
     p = gtsam.ISAM2Params()
     p.setFactorization("QR")
-    p.setRelinearizeThreshold(s.isam2_relinearize_threshold)
+    th = gtsam.ISAM2ThresholdMap()
+    th.insert(("x", np.array([s.isam2_relinearize_rotation_rad] * 3 + [s.isam2_relinearize_threshold] * 3)))
+    th.insert(("v", np.full(3, s.isam2_relinearize_threshold)))
+    th.insert(("b", np.full(6, 1.0)))
+    for c in "lzd":
+        th.insert((c, np.full(3, 1.0)))
+    p.setRelinearizeThreshold(th)
     p.relinearizeSkip = s.isam2_relinearize_skip
     p.enablePartialRelinearizationCheck = True
     return p

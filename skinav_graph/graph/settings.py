@@ -93,9 +93,12 @@ class GraphSettings:
     isam2_update: str = setting("gnss_epoch", doc="when iSAM2 and the fixed-lag smoother update: at every "
                                 "GNSS epoch (and at least every second) or at every keyframe",
                                 choices=("gnss_epoch", "keyframe"))
-    isam2_relinearize_threshold: float = setting(0.05, doc="iSAM2 relinearization threshold (tangent units)",
-                                                 range=(0.0, 10.0))
-    isam2_relinearize_skip: int = setting(10, doc="iSAM2 checks for relinearization every this many updates",
+    isam2_relinearize_threshold: float = setting(0.05, doc="iSAM2 relinearizes a position or velocity that moved "
+                                                 "more than this", unit="m, m/s", range=(0.0, 10.0))
+    isam2_relinearize_rotation_rad: float = setting(0.002, doc="iSAM2 relinearizes an attitude that turned more "
+                                                    "than this (0.1°: the heading is weakly observable)",
+                                                    unit="rad", range=(0.0, 1.0))
+    isam2_relinearize_skip: int = setting(5, doc="iSAM2 checks for relinearization every this many updates",
                                           range=(1, 1000))
     isam2_final_updates: int = setting(2, doc="extra iSAM2 updates without new data at the end, to finish "
                                        "relinearizing", range=(0, 20))
