@@ -194,3 +194,15 @@ def test_batch_graph_is_at_least_as_accurate_as_ekf_rts(noisy_runs, batch_output
     ekf = np.mean([rms3(run, ekf_solve(run, EkfSettings()).solutions["ekf_rts"]) for run in noisy_runs.values()],
                   axis=0)
     assert np.all(graph <= ekf), (graph, ekf)
+
+
+def test_isam2_per_keyframe_updates_on_a_hand_made_run():
+    """Hand-made truth (our strapdown), GNSS epochs between IMU samples, updates at every keyframe."""
+    from graph_cases import dynamic_run
+    run, _ = dynamic_run(duration_s=30.0, static_s=8.0)
+    s = GraphSettings(isam2_update="keyframe", keyframe_interval_s=0.5)
+    out = solve_isam2(run, s)
+    assert out.info["updates"] >= len(run.imu.t_s) // 60
+    e = np.concatenate([out.trajectory.pos_n - run.reference.pos_n,
+                        attitude_error_n(out.trajectory.R_nb, run.reference.R_nb)], axis=1)
+    assert np.abs(e[:, 0:3]).max() < 2e-3 and np.abs(e[:, 3:6]).max() < 0.01 * DEG

@@ -11,7 +11,10 @@ Factors and why they look the way they do:
 * IMU: ``GalileanImuFactor`` (5-way, Pose3 + velocity keys) on Galilean preintegration, which integrates the
   piecewise-constant samples exactly; a keyframe can fall between two samples (pieces), so GNSS epochs need no
   interpolation. Gravity is the normal gravity at the interval (direction and magnitude) and Earth rate
-  enters through ``setOmegaCoriolis`` — the n frame is Earth-fixed, so there is no transport rate.
+  enters through ``setOmegaCoriolis`` — the n frame is Earth-fixed, so there is no transport rate. The noise
+  of each interval is the profile's white noise plus the unestimated scale-factor errors; the band-limited
+  vibration shakes but does not random-walk the state, so it goes to the output covariance instead
+  (:meth:`GraphModel._init_imu_noise`).
 * Bias: ``BetweenFactorConstantBias`` (random walk) or the exact first-order Gauss–Markov transition
   b_j − μ = φ (b_i − μ) + w as a linear factor (the bias is a vector space, so it is exact).
 * GNSS position, white: ``GPSFactorArm`` (p + R·arm − gps). Correlated (Gauss–Markov e plus white w):
@@ -24,8 +27,10 @@ Factors and why they look the way they do:
   preceding keyframe with the gyro and averaged, m̄ = Rᵀh + M d with M the mean rotation. With the disturbance
   estimated, m̄ is a linear factor on (X(k), D(j)) around the current attitude — exact in d, first order in
   the attitude (the error of the linearization is ½|δθ|²|h|: 7 nT at 1°) — and rebuilt at the batch
-  solution; robust kernels act by reweighting it from the previous residual. Without the disturbance, the
-  built-in ``MagPoseFactorPose3``.
+  solution; robust kernels act by reweighting it from the previous residual. Its sigma has a floor for what
+  the model leaves out; blocks whose field magnitude is off (local anomalies are invisible to the attitude
+  but not to |m|) or whose residual exceeds a gate are dropped with their neighbours. Without the
+  disturbance state, the built-in ``MagPoseFactorPose3``.
 * Static phases: zero velocity (``PriorFactorVector``) and zero rotation (``BetweenFactorPose3``).
 """
 from __future__ import annotations
@@ -41,7 +46,7 @@ from ..errors import SolverError
 from ..rotations import cross3, exp_so3, skew
 from ..sensors import gauss_markov_discrete, random_walk_density
 from .keyframes import Keyframes, build_keyframes
-from .motion import PieceMotion, interval_of_piece, piece_motion
+from .motion import PieceMotion, interval_of_piece
 from .noise import B, D, L, V, X, Z, diagonal, gaussian, linear_factor, robust, robust_weight
 from .settings import GraphSettings
 
@@ -135,7 +140,7 @@ class GraphModel:
         self.kf_of_fix = self.kf.keyframe_of_gnss(len(self.gnss))
         self.interval_of_piece = interval_of_piece(self.kf)
 
-        # IMU noise (white + vibration) and bias processes, from the sensor profile.
+        # Bias processes from the sensor profile.
         m = run.imu_model
         self.accel_nd, self.gyro_nd = (_vec3(x) for x in m.effective_noise_density())
         self.accel_bias_sigma = _vec3(m.accel_bias_sigma)
@@ -150,40 +155,7 @@ class GraphModel:
         self._piece_f = self.imu.specific_force_b[self.kf.piece_sample]
         self._piece_w = self.imu.angular_rate_b[self.kf.piece_sample]
         self._piece_dt = self.kf.piece_dt.tolist()
-        # Per interval: white noise plus the band-limited vibration over the interval, expressed as the
-        # density that gives the same increment variance (sensors.vibration_increment_sigma).
-        dt_int = np.diff(self.kf.t_s)
-        self.vib_sigma_v = np.zeros(3)       # stationary velocity / attitude shake of the vibration
-        self.vib_sigma_theta = np.zeros(3)
-        if settings.vibration_model == "bounded":
-            va, vg = m.vibration_increment_sigma(np.array([10.0]))
-            self.vib_sigma_v = np.full(3, va[0] / np.sqrt(2.0))
-            self.vib_sigma_theta = np.full(3, vg[0] / np.sqrt(2.0))
-            self.accel_white_nd = _vec3(m.accel_noise_density)
-            self.gyro_white_nd = _vec3(m.gyro_noise_density)
-            self._acc_var = np.broadcast_to(self.accel_white_nd**2, (K - 1, 3)).copy()
-            self._gyr_var = np.broadcast_to(self.gyro_white_nd**2, (K - 1, 3)).copy()
-        elif settings.vibration_model == "band_limited":
-            va, vg = m.vibration_increment_sigma(dt_int)
-            self.accel_white_nd = _vec3(m.accel_noise_density)
-            self.gyro_white_nd = _vec3(m.gyro_noise_density)
-            self._acc_var = self.accel_white_nd**2 + (va**2 / dt_int)[:, None]
-            self._gyr_var = self.gyro_white_nd**2 + (vg**2 / dt_int)[:, None]
-        else:
-            self.accel_white_nd, self.gyro_white_nd = self.accel_nd, self.gyro_nd
-            self._acc_var = np.broadcast_to(self.accel_nd**2, (K - 1, 3)).copy()
-            self._gyr_var = np.broadcast_to(self.gyro_nd**2, (K - 1, 3)).copy()
-        if settings.scale_factor_noise:
-            # unmodelled scale-factor errors s·(x − x̄) (the mean x̄ — gravity, for the accelerometer — makes a
-            # constant error the bias takes up) as white noise with the same variance over a correlation time
-            # T_c: density² = (σ_s |x − x̄|)² T_c, so the inflation does not depend on the keyframe spacing
-            starts = self.kf.piece_start[:-1]
-            tc = settings.scale_factor_correlation_s
-            for raw, var, sf in ((self._piece_f, self._acc_var, m.accel_scale_factor_sigma),
-                                 (self._piece_w, self._gyr_var, m.gyro_scale_factor_sigma)):
-                dev2 = (raw - np.average(raw, axis=0, weights=self.kf.piece_dt)) ** 2 * self.kf.piece_dt[:, None]
-                var += sf**2 * tc * np.add.reduceat(dev2, starts, axis=0) / dt_int[:, None]
-        self._int_cov = np.eye(3) * max(settings.integration_sigma, 1e-9) ** 2
+        self._init_imu_noise()
 
         # Gravity per interval at the approximate position (GNSS track; the alignment position without it).
         self.approx_pos_n = self._approx_positions()
@@ -199,6 +171,47 @@ class GraphModel:
         self._init_mag()
 
     # ---- preparation -----------------------------------------------------------------------------------
+    def _init_imu_noise(self) -> None:
+        """Noise densities of each keyframe interval's preintegration (``_acc_var``, ``_gyr_var``: (K-1, 3)).
+
+        White noise from the profile; the band-limited ski vibration by ``vibration_model`` — ``bounded``
+        (default): it shakes velocity and attitude by a stationary σ_V but its increments telescope, so it
+        stays out of the IMU factors and σ_V is added to the output covariance; ``band_limited``: its exact
+        variance over each interval as independent per-interval noise; ``white``: effective_noise_density —
+        and the unestimated scale-factor errors s·(x − x̄) as white noise with their variance over a
+        correlation time T_c, density² = (σ_s |x − x̄|)² T_c (the mean x̄ — gravity, for the accelerometer —
+        makes a constant error the bias takes up), so neither depends on the keyframe spacing.
+        """
+        m, s, kf = self.run.imu_model, self.s, self.kf
+        K = len(kf)
+        dt_int = np.diff(kf.t_s)
+        self.vib_sigma_v = np.zeros(3)
+        self.vib_sigma_theta = np.zeros(3)
+        self.accel_white_nd = _vec3(m.accel_noise_density)
+        self.gyro_white_nd = _vec3(m.gyro_noise_density)
+        acc = np.broadcast_to(self.accel_white_nd**2, (K - 1, 3)).copy()
+        gyr = np.broadcast_to(self.gyro_white_nd**2, (K - 1, 3)).copy()
+        if s.vibration_model == "bounded":
+            va, vg = m.vibration_increment_sigma(np.array([10.0]))     # √2 σ_V for intervals ≫ 1/f_low
+            self.vib_sigma_v = np.full(3, va[0] / np.sqrt(2.0))
+            self.vib_sigma_theta = np.full(3, vg[0] / np.sqrt(2.0))
+        elif s.vibration_model == "band_limited":
+            va, vg = m.vibration_increment_sigma(dt_int)
+            acc += (va**2 / dt_int)[:, None]
+            gyr += (vg**2 / dt_int)[:, None]
+        else:
+            self.accel_white_nd, self.gyro_white_nd = self.accel_nd, self.gyro_nd
+            acc[:] = self.accel_nd**2
+            gyr[:] = self.gyro_nd**2
+        if s.scale_factor_noise:
+            starts = kf.piece_start[:-1]
+            for raw, var, sf in ((self._piece_f, acc, m.accel_scale_factor_sigma),
+                                 (self._piece_w, gyr, m.gyro_scale_factor_sigma)):
+                dev2 = (raw - np.average(raw, axis=0, weights=kf.piece_dt)) ** 2 * kf.piece_dt[:, None]
+                var += sf**2 * s.scale_factor_correlation_s * np.add.reduceat(dev2, starts, axis=0) / dt_int[:, None]
+        self._acc_var, self._gyr_var = acc, gyr
+        self._int_cov = np.eye(3) * max(s.integration_sigma, 1e-9) ** 2
+
     def _approx_positions(self) -> np.ndarray:
         t = self.kf.t_s
         if len(self.gnss) >= 2:
