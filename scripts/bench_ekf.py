@@ -3,16 +3,21 @@
 Prints wall time and CPU time per stage, the real-time factor and the peak memory (tracemalloc, Python
 allocations incl. numpy buffers) of ``skinav_graph.ekf.solve``. Usage:
 
-    python scripts/bench_ekf.py [--seed 1] [--repeat 3] [--no-mag]
+    /work/main/.venv/bin/python scripts/bench_ekf.py [--seed 1] [--repeat 3] [--no-mag]
 """
 from __future__ import annotations
 
 import argparse
+import resource
+import sys
 import time
 import tracemalloc
+from pathlib import Path
 
-from skinav_graph.ekf import EkfSettings, solve
-from skinav_graph.sim import SimulationSettings, simulate
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from skinav_graph.ekf import EkfSettings, solve  # noqa: E402
+from skinav_graph.sim import SimulationSettings, simulate  # noqa: E402
 
 
 def main() -> None:
@@ -43,7 +48,9 @@ def main() -> None:
     solve(run, settings)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    print(f"peak traced memory: {peak / 2**20:.0f} MiB")
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak traced memory of one solve: {peak / 2**20:.0f} MiB; peak resident set of the process "
+          f"(simulation included): {rss:.0f} MiB")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """The forward pass: strapdown at every IMU sample, covariance at every covariance epoch, closed-loop updates.
 
-Covariance epochs are every ``covariance_interval_s``, at every GNSS fix and zero-velocity update (each is
-processed at the IMU sample nearest its time stamp, the offset taken into the model) and at the last sample.
+Covariance epochs are every ``covariance_interval_s`` while moving, at every zero-velocity update while at
+rest, at every GNSS fix (each processed at the IMU sample nearest its time stamp, the offset taken into the
+model) and at the last sample.
 At an epoch the transition Φ over the interval since the previous epoch is built from the interval's
 specific-force increment and mean attitude (:class:`.model.Transition`), P⁻ = Φ P⁺ Φᵀ + Q_d, then all the
 epoch's measurements are stacked into one update linearised at the predicted nominal state: each group
@@ -115,7 +116,14 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
     ev, mag_ev, zaru_mean = _events(run, al, settings, use_mag, start)
     dt_med = float(np.median(np.diff(t)))
     k_cov = max(1, int(round(settings.covariance_interval_s / dt_med)))
-    epoch_set = set(range(start + k_cov, N, k_cov)) | set(ev) | {N - 1}   # the last sample closes the history
+    regular = np.arange(start + k_cov, N, k_cov)
+    if settings.zupt:
+        # at rest the zero-velocity epochs suffice: nothing turns or accelerates between them
+        still = np.zeros(N, bool)
+        for a, b in static_intervals(al.static_mask, t):
+            still[a:b] = True
+        regular = regular[~still[regular]]
+    epoch_set = set(regular.tolist()) | set(ev) | {N - 1}   # the last sample closes the history
     epoch_set.discard(start)
     epochs = np.array([start] + sorted(j for j in epoch_set if start < j < N), dtype=np.int64)
     E = len(epochs)

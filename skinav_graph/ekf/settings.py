@@ -51,13 +51,13 @@ class EkfSettings:
                          "phases detected from the IMU")
     zupt_sigma_mps: float = setting(0.01, doc="1-sigma of a zero-velocity update", unit="m/s",
                                     range=(1e-5, 10.0))
-    zupt_interval_s: float = setting(0.1, doc="time between zero-velocity updates in a static phase",
-                                     unit="s", range=(0.005, 10.0))
+    zupt_interval_s: float = setting(0.5, doc="time between zero-velocity updates in a static phase (they are "
+                                     "also its covariance epochs)", unit="s", range=(0.005, 10.0))
     zaru: bool = setting(True, doc="in static phases also measure the gyro bias: the mean angular rate over "
                          "each zupt interval equals the Earth rate")
-    covariance_interval_s: float = setting(0.1, doc="the covariance is propagated every this long (and at "
-                                           "every measurement); the state at every IMU sample", unit="s",
-                                           range=(0.0, 1.0))
+    covariance_interval_s: float = setting(0.1, doc="while moving the covariance is propagated every this "
+                                           "long (and at every GNSS fix; magnetometer samples wait for the next "
+                                           "epoch); the state at every IMU sample", unit="s", range=(0.0, 1.0))
     process_noise_scale: float = setting(1.0, doc="multiplies every process-noise density (inflation)",
                                          range=(0.01, 1000.0))
     position_prior_sigma_m: float = setting(2.0, doc="lower bound of the initial position sigma (the filter "
