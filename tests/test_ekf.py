@@ -177,3 +177,21 @@ def test_settings_are_validated():
         from_mapping(EkfSettings, {"alignment": {"static_window_s": -1.0}}, key_path="solve.ekf")
     s = from_mapping(EkfSettings, {"zupt": False, "alignment": {"course_min_speed_mps": 3.0}})
     assert s.zupt is False and s.alignment.course_min_speed_mps == 3.0
+
+
+def test_progress_info_and_the_single_gauss_markov_bias_model():
+    c = math.radians(40.0)
+    run, tr = constant_attitude_run(rpy_deg=(2.0, 5.0, 40.0), static_s=20.0, accel_s=10.0,
+                                    accel_n=(math.cos(c), math.sin(c), 0.1), seed=5)
+    calls = []
+    res = solve(run, EkfSettings(bias_model="gauss_markov"), progress=lambda *a: calls.append(a))
+    stages = {c[0] for c in calls}
+    assert stages == {"forward", "smoother"}
+    assert all(sum(1 for c in calls if c[0] == st) <= 100 for st in stages)
+    assert all(0.0 <= d <= tot for _, d, tot in calls)
+    import json
+    json.dumps(res.info)
+    assert res.info["states"][9:15] == ["bax", "bay", "baz", "bgx", "bgy", "bgz"]
+    assert set(res.timings_s) >= {"forward", "smoother"}
+    e = np.abs(res.trajectory.pos_n - tr["pos_n"]).max()
+    assert e < 0.5
