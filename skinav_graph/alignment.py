@@ -1,7 +1,8 @@
 """Static detection and initial alignment, shared by the EKF and the factor graph.
 
 Static detection (:func:`detect_static`): a sample is at rest when the window of ``window_s`` centred on it
-has a small spread of specific force and angular rate (root of the summed per-axis variances). The half
+has a small spread of specific force and angular rate (root of the summed per-axis variances of the signals
+averaged over ``smooth_s``, so that noise and engine or ski vibration do not count as motion). The half
 window on each side keeps the first moving samples out of the static phase, where a zero-velocity update
 would hurt. Runs shorter than ``min_duration_s`` are dropped.
 
@@ -39,6 +40,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 
 from .data import ImuSamples, Run
 from .earth import normal_gravity_mps2, reference_field_n_uT
@@ -63,6 +65,8 @@ class AlignmentSettings:
                                            unit="m/s²", range=(0.0, 10.0), open_low=True)
     static_gyro_std_dps: float = setting(1.5, doc="... and the spread of the angular rate is below this",
                                          unit="°/s", range=(0.0, 100.0), open_low=True)
+    static_smooth_s: float = setting(0.1, doc="the IMU signals are averaged over this before their spread is "
+                                     "measured (removes noise and vibration)", unit="s", range=(0.0, 10.0))
     static_min_duration_s: float = setting(2.0, doc="static runs shorter than this are ignored", unit="s",
                                            range=(0.0, 600.0))
     max_static_start_s: float = setting(10.0, doc="the initial static phase must begin within this time of "
@@ -139,15 +143,22 @@ def _window_spread(x: np.ndarray, w: int) -> np.ndarray:
 
 
 def detect_static(imu_b: ImuSamples, *, window_s: float = 1.0, accel_std_mps2: float = 0.1,
-                  gyro_std_radps: float = 1.5 * DEG, min_duration_s: float = 2.0) -> np.ndarray:
-    """(N,) bool, True where the unit is at rest (see the module docstring)."""
-    if window_s <= 0 or accel_std_mps2 <= 0 or gyro_std_radps <= 0 or min_duration_s < 0:
-        raise DataError("detect_static: window, thresholds must be positive and min_duration non-negative")
+                  gyro_std_radps: float = 1.5 * DEG, min_duration_s: float = 2.0,
+                  smooth_s: float = 0.1) -> np.ndarray:
+    """(N,) bool, True where the unit is at rest (see the module docstring).
+
+    The signals are first averaged over ``smooth_s`` (a moving mean): white noise and vibration (an idling
+    engine: 2.7 °/s raw, 0.3 °/s averaged over 0.1 s) are not motion."""
+    if window_s <= 0 or accel_std_mps2 <= 0 or gyro_std_radps <= 0 or min_duration_s < 0 or smooth_s < 0:
+        raise DataError("detect_static: window, thresholds must be positive, min_duration and smooth_s "
+                        "non-negative")
     n = len(imu_b)
     dt = float(np.median(np.diff(imu_b.t_s)))
     w = int(min(n, max(2, round(window_s / dt))))
-    quiet = (_window_spread(imu_b.specific_force_b, w) < accel_std_mps2) & \
-            (_window_spread(imu_b.angular_rate_b, w) < gyro_std_radps)
+    k = max(1, int(round(smooth_s / dt)))
+    f = uniform_filter1d(imu_b.specific_force_b, k, axis=0, mode="nearest") if k > 1 else imu_b.specific_force_b
+    g = uniform_filter1d(imu_b.angular_rate_b, k, axis=0, mode="nearest") if k > 1 else imu_b.angular_rate_b
+    quiet = (_window_spread(f, w) < accel_std_mps2) & (_window_spread(g, w) < gyro_std_radps)
     # sample j is static iff the window centred on it is quiet: half a window of margin on each side
     start = np.clip(np.arange(n) - w // 2, 0, n - w)
     mask = quiet[start]
@@ -305,7 +316,7 @@ def align(run: Run, *, static_mask: np.ndarray | None = None,
     if static_mask is None:
         static_mask = detect_static(imu, window_s=s.static_window_s, accel_std_mps2=s.static_accel_std_mps2,
                                     gyro_std_radps=s.static_gyro_std_dps * DEG,
-                                    min_duration_s=s.static_min_duration_s)
+                                    min_duration_s=s.static_min_duration_s, smooth_s=s.static_smooth_s)
         static_mask = veto_moving_gnss(static_mask, run, s.static_max_gnss_speed_mps)
     static_mask = np.asarray(static_mask, bool)
     if static_mask.shape != t.shape:

@@ -18,10 +18,10 @@ DEG = math.pi / 180.0
 
 
 def _wobble_imu(seed=0):
-    """Static 0–10 s, rotating 10–20 s, static 20–23 s (3 s), rotating 23–24 s, static 24–25 s (1 s)."""
+    """Static 0–10 s, rotating 10–20 s, static 20–24 s, rotating 24–25 s, static 25–26 s (1 s)."""
     rng = np.random.default_rng(seed)
-    t = np.arange(2501) / 100.0
-    moving = ((t > 10) & (t <= 20)) | ((t > 23) & (t <= 24))
+    t = np.arange(2601) / 100.0
+    moving = ((t > 10) & (t <= 20)) | ((t > 24) & (t <= 25))
     w = np.zeros((len(t), 3))
     w[moving, 2] = 1.0 * np.sin(2 * np.pi * t[moving])
     f = np.tile([0.0, 0.0, -9.81], (len(t), 1))
@@ -37,10 +37,23 @@ def test_detect_static_finds_rest_and_drops_short_runs():
     t = imu.t_s
     assert not (mask & moving).any(), "a moving sample was marked static"
     iv = static_intervals(mask, t)
-    assert len(iv) == 2                              # the 1 s rest at 24–25 s is dropped
+    assert len(iv) == 2                              # the 1 s rest at 25–26 s is dropped
     (a0, b0), (a1, b1) = iv
-    assert a0 == 0 and 9.4 <= t[b0 - 1] <= 9.6       # half a window of margin before the motion
-    assert 20.4 <= t[a1] <= 20.6 and 22.4 <= t[b1 - 1] <= 22.6
+    # half a window (+ half the 0.1 s smoothing) of margin next to the motion
+    assert a0 == 0 and 9.4 <= t[b0 - 1] <= 9.5
+    assert 20.5 <= t[a1] <= 20.6 and 23.4 <= t[b1 - 1] <= 23.5
+
+
+def test_detect_static_ignores_vibration():
+    """An idling engine shakes the unit at 15–40 Hz (raw spread 3 °/s, 0.3 m/s²): still at rest."""
+    rng = np.random.default_rng(1)
+    t = np.arange(3001) / 100.0
+    f = np.tile([0.0, 0.0, -9.81], (len(t), 1)) + 0.15 * np.sin(2 * np.pi * 23.0 * t)[:, None] * [1, 1, 1]
+    w = np.radians(2.5) * np.column_stack([np.sin(2 * np.pi * 17.0 * t), np.sin(2 * np.pi * 31.0 * t + 1),
+                                           np.sin(2 * np.pi * 37.0 * t + 2)])
+    imu = ImuSamples(t, f + rng.standard_normal(f.shape) * 0.01, w)
+    assert detect_static(imu).all()
+    assert not detect_static(imu, smooth_s=0.0).any()
 
 
 def test_static_intervals_split_at_time_gaps_and_check_shapes():
