@@ -88,7 +88,8 @@ def test_gnss_innovations_match_their_predicted_covariance(noisy):
             assert 2.2 < inn.nis.mean() < 3.8, (kind, inn.nis.mean())
             assert np.allclose(inn.residual.shape, (len(inn), 3))
         mag = res.innovations_of("mag")
-        assert 1.0 < mag.nis[mag.accepted].mean() < 4.0
+        # below 3 by design: the fast-disturbance state (σ 0.5 µT) covers anomaly fringes absent most of the time
+        assert 0.5 < mag.nis[mag.accepted].mean() < 3.5
         assert res.innovations_of("zupt") is not None and res.info["zupt"] > 1000
         assert res.info["alignment_method"] == "static_mag"
 
