@@ -90,7 +90,7 @@ def test_gnss_innovations_match_their_predicted_covariance(noisy):
         mag = res.innovations_of("mag")
         # below 3 by design: the fast-disturbance state (σ 0.5 µT) covers anomaly fringes absent most of the time
         assert 0.5 < mag.nis[mag.accepted].mean() < 3.5
-        assert res.innovations_of("zupt") is not None and res.info["zupt"] > 1000
+        assert res.innovations_of("zupt") is not None and res.info["zupt"] > 300     # 2 Hz over 160 s
         assert res.info["alignment_method"] == "static_mag"
 
 
