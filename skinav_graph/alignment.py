@@ -45,7 +45,7 @@ from scipy.ndimage import uniform_filter1d
 from .data import ImuSamples, Run
 from .earth import normal_gravity_mps2, reference_field_n_uT
 from .errors import DataError, SolverError
-from .rotations import R_from_euler, euler_from_R, skew
+from .rotations import R_from_euler, euler_from_R
 from .settings import setting
 from .strapdown import body_attitudes
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from skinav_graph.data import GnssFixes, OutageWindow, apply_outages
+from skinav_graph.data import OutageWindow, apply_outages
 from skinav_graph.ekf import EkfSettings, solve
 from skinav_graph.errors import ConfigError
 from skinav_graph.rotations import attitude_error_n

@@ -32,8 +32,6 @@ from . import model as mdl
 from .model import ErrorModel, Transition
 from .settings import EkfSettings
 
-DEG = math.pi / 180.0
-
 
 @dataclass
 class ForwardHistory:

@@ -1,7 +1,6 @@
 """``solve(run, settings, progress) -> SolverOutput``: alignment, forward EKF, RTS smoother, full-rate output."""
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 
@@ -10,7 +9,6 @@ import numpy as np
 from ..alignment import Alignment, align
 from ..data import Run, Trajectory
 from ..earth import R_en
-from ..errors import SolverError
 from ..rotations import exp_so3, quat_wxyz_from_R
 from ..solution import Innovations, SolverOutput
 from ..strapdown import step_tuple
@@ -56,7 +54,6 @@ def initial_state(al: Alignment, model: ErrorModel, settings: EkfSettings, use_m
     n = model.n
     cons = model.prior_sigma ** 2
     # sensor priors of the total biases where the static phase is re-observed
-    sa_c, sg_c = cons[model.ba[0]:model.ba[0] + 3], cons[model.bg[0]:model.bg[0] + 3]
     sa_tot = sum(cons[i:i + 3] for i in model.ba)
     sg_tot = sum(cons[i:i + 3] for i in model.bg)
     if static_zupt:
@@ -88,7 +85,6 @@ def initial_state(al: Alignment, model: ErrorModel, settings: EkfSettings, use_m
         noise[ig:ig + 3, ic:ic + 3] -= eta
         xb[ic:ic + 3] = (1.0 - W) * s_hat[col - 9:col - 6]
         xb[ig:ig + 3] = W * s_hat[col - 9:col - 6]
-    del sa_c, sg_c
     P = M @ C @ M.T + noise
     for blk in (model.dm, model.dmf, model.eg, model.sa, model.sg):
         if blk is not None:
