@@ -325,6 +325,9 @@ def align(run: Run, *, static_mask: np.ndarray | None = None,
     static_mask.setflags(write=False)
     intervals = [iv for iv in static_intervals(static_mask, t) if t[iv[0]] - t[0] <= s.max_static_start_s]
     use_mag = s.use_magnetometer and run.mag_b is not None and run.mag_model is not None
+    if use_mag and run.date is None:
+        raise SolverError("the magnetometer heading needs the date of the run for the WMM declination: give "
+                          "'date' in run.yaml or switch the magnetometer off")
     if intervals:
         a, b = intervals[0]
         mag_sel = None

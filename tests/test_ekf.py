@@ -199,3 +199,25 @@ def test_progress_info_and_the_single_gauss_markov_bias_model():
     assert set(res.timings_s) >= {"forward", "smoother"}
     e = np.abs(res.trajectory.pos_n - tr["pos_n"]).max()
     assert e < 0.5
+
+
+def test_horizontal_only_gnss_velocity_and_missing_date():
+    """NMEA-like fixes (vertical velocity NaN) still give horizontal velocity updates; a magnetometer without
+    the run date is refused with a readable error."""
+    c = math.radians(40.0)
+    run, tr = constant_attitude_run(rpy_deg=(2.0, 5.0, 40.0), static_s=20.0, accel_s=10.0,
+                                    accel_n=(math.cos(c), math.sin(c), 0.1))
+    g = run.gnss
+    vel = g.vel_n.copy()
+    vel[:, 2] = np.nan
+    sig = g.sigma_vel_n.copy()
+    sig[:, 2] = np.nan
+    res = solve(run.replace(gnss=dataclasses.replace(g, vel_n=vel, sigma_vel_n=sig)))
+    inn = res.innovations_of("gnss_vel")
+    assert len(inn) == len(g) and np.all(inn.residual[:, 2] == 0.0) and np.all(inn.sigma[:, 2] > 1e3)
+    assert np.abs(res.trajectory.vel_n - tr["vel_n"]).max() < 1e-3
+    from skinav_graph.errors import SolverError
+    with pytest.raises(SolverError, match="date"):
+        solve(run.replace(date=None))
+    assert solve(run.replace(date=None), EkfSettings(use_magnetometer=False,
+                 alignment=dataclasses.replace(EkfSettings().alignment, use_magnetometer=False))).final == "ekf_rts"

@@ -80,8 +80,10 @@ def _events(run: Run, al: Alignment, settings: EkfSettings, use_mag: bool, start
     for i, j in zip(sel, nearest(g.t_s[sel])):
         if j < start:
             continue
+        if j == start:          # the filter starts after the initial epoch: take it one sample later
+            j = min(start + 1, n - 1)
         ev.setdefault(int(j), []).append(("gnss_pos", int(i), float(g.t_s[i] - t[j])))
-        if settings.use_gnss_velocity and g.has_velocity[i]:
+        if settings.use_gnss_velocity and g.vel_n is not None and np.isfinite(g.vel_n[i]).any():
             ev[int(j)].append(("gnss_vel", int(i), float(g.t_s[i] - t[j])))
     mag = np.zeros((0, 3))
     if use_mag:
@@ -144,7 +146,10 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
         gm = run.gnss_model
         white_model = gscale * np.array([gm.pos_white_h_m, gm.pos_white_h_m, gm.pos_white_v_m])
         gnss_var = np.maximum(gnss_var - model.gnss_gm_sigma**2, np.maximum(white_model, 1e-3) ** 2)
-    gvel_var = None if g.sigma_vel_n is None else (g.sigma_vel_n * gscale) ** 2
+    gvel_var = gvel_have = None
+    if g.vel_n is not None:
+        gvel_have = np.isfinite(g.vel_n)
+        gvel_var = np.where(gvel_have, (np.nan_to_num(g.sigma_vel_n, nan=1.0) * gscale) ** 2, 1e8)
     h_n = np.zeros(3)
     mag_var = 0.0
     mag_field = np.zeros((0, 3))
@@ -258,7 +263,8 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
                     groups.append((kind, tj + dt_off, nu, H, gnss_var[i], gate))
                 elif kind == "gnss_vel":
                     theta = mdl.n_to_l_angle(x[0], x[1], lat0, lon0)
-                    v_l = mdl.rotate_n_to_l(g.vel_n[i], theta)
+                    have = gvel_have[i]
+                    v_l = mdl.rotate_n_to_l(np.where(have, g.vel_n[i], 0.0), theta)
                     sl, cl = math.sin(x[0]), math.cos(x[0])
                     RM, RN = mdl.radii(x[0])
                     w_il = np.array([OMEGA_IE_RADPS * cl + x[4] / (RN + x[2]), -x[3] / (RM + x[2]),
@@ -268,6 +274,8 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
                     omega = np.array(((wq[0] - bgx) * kgx, (wq[1] - bgy) * kgy, (wq[2] - bgz) * kgz))
                     nu, H = mdl.gnss_vel_residual(x, xb, model, arm, omega, w_il, accel_l, dt_off, v_l,
                                                   (kgx, kgy, kgz))
+                    if not have.all():      # e.g. NMEA: horizontal only; the missing axis carries no information
+                        nu = np.where(have, nu, 0.0)
                     groups.append((kind, tj + dt_off, nu, H, gvel_var[i], gate3))
                 else:   # zero velocity (+ zero angular rate)
                     nu, H = mdl.zupt_residual(x, model)

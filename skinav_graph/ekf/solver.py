@@ -9,6 +9,7 @@ import numpy as np
 from ..alignment import Alignment, align
 from ..data import Run, Trajectory
 from ..earth import R_en
+from ..errors import SolverError
 from ..rotations import exp_so3, quat_wxyz_from_R
 from ..solution import Innovations, SolverOutput
 from ..strapdown import step_tuple
@@ -22,7 +23,11 @@ DEG = math.pi / 180.0
 
 
 def _uses_mag(run: Run, settings: EkfSettings) -> bool:
-    return settings.use_magnetometer and run.mag_b is not None and run.mag_model is not None and len(run.mag_b) > 0
+    use = settings.use_magnetometer and run.mag_b is not None and run.mag_model is not None and len(run.mag_b) > 0
+    if use and run.date is None:
+        raise SolverError("the magnetometer updates need the date of the run for the WMM reference field: give "
+                          "'date' in run.yaml or switch the magnetometer off (solve.ekf.use_magnetometer: false)")
+    return use
 
 
 def initial_state(al: Alignment, model: ErrorModel, settings: EkfSettings, use_mag: bool
