@@ -180,3 +180,22 @@ def test_no_heading_source_raises():
     run, _ = constant_attitude_run(with_mag=False, static_s=20.0)
     with pytest.raises(SolverError, match="course_min_speed_mps"):
         align(run)
+
+
+def test_alignment_on_the_simulators_static_phase():
+    """Seeded simulated giant-slalom runs: roll, pitch, heading and gyro bias at the start within 3σ, and
+    their normalised errors pooled over five seeds not over-confident."""
+    from skinav_graph.sim import simulate
+    z = []
+    for seed in range(1, 6):
+        run = simulate("giant_slalom", seed=seed)
+        al = align(run)
+        ref = run.reference
+        assert al.method == "static_mag" and al.index == 0
+        assert run.motion_start_s - 1.0 < run.imu.t_s[al.static_interval[1] - 1] <= run.motion_start_s
+        sig = np.sqrt(np.diag(al.cov0))
+        e = np.concatenate([attitude_error_n(al.R_nb, ref.R_nb[0]) / sig[6:9],
+                            (ref.gyro_bias_b[0] - al.gyro_bias_b) / sig[12:15]])
+        assert np.all(np.abs(e) < 3.0), (seed, e)
+        z.append(e)
+    assert np.sqrt(np.mean(np.square(z))) < 1.5
