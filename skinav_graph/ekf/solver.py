@@ -135,11 +135,12 @@ def _back_propagate(run: Run, model: ErrorModel, x0: tuple, xb: np.ndarray, P0: 
 
 
 def _trajectory(run: Run, model: ErrorModel, h: ForwardHistory, err_epoch: np.ndarray | None,
-                P_epoch: np.ndarray, P_next: np.ndarray, k_cov: int) -> Trajectory:
+                P_epoch: np.ndarray, P_next: np.ndarray, k_cov: int, chunk: int = 65536) -> Trajectory:
     """Full-rate trajectory in the n frame: the nominal states moved by the (interpolated) errors.
 
     ``err_epoch`` (E, n) are errors at the epochs (None: forward filter, zero); ``P_epoch``/``P_next`` the
-    covariances at each epoch and at the end of the interval that follows it."""
+    covariances at each epoch and at the end of the interval that follows it. The covariances are assembled
+    in chunks of samples so that long recordings do not need several full-length temporaries."""
     t = run.imu_b.t_s
     N = len(t)
     s = h.start
@@ -151,51 +152,61 @@ def _trajectory(run: Run, model: ErrorModel, h: ForwardHistory, err_epoch: np.nd
     span = t[ep[e1]] - t[ep[e0]]
     w = np.where(span > 0, (t[idx] - t[ep[e0]]) / np.where(span > 0, span, 1.0), 0.0)
     T = model.bias_map()
-    nav = np.zeros((len(idx), model.n))
-    if err_epoch is not None:
-        ahead = err_epoch[e1] + np.where((e1 > e0)[:, None], h.dx[e1], 0.0)
-        nav = (1.0 - w)[:, None] * err_epoch[e0] + w[:, None] * ahead
-    C0 = P_epoch[:, :9, :9]
-    C1 = P_next[:, :9, :9]
-    cov = (1.0 - w)[:, None, None] * C0[e0] + w[:, None, None] * C1[e1]
+    M = np.zeros((model.n, 15))            # error state -> (nav 9, accel bias 3, gyro bias 3)
+    M[:9, :9] = np.eye(9)
+    M[:, 9:] = T.T
+    if err_epoch is None:
+        err = np.zeros((len(idx), 15))
+    else:
+        ahead = err_epoch[e1] @ M + np.where((e1 > e0)[:, None], h.dx[e1] @ M, 0.0)
+        err = (1.0 - w)[:, None] * (err_epoch[e0] @ M) + w[:, None] * ahead
+    biases = (h.xb @ T.T)[e0] + err[:, 9:]
     Bv0 = np.einsum("in,enm,im->ei", T, P_epoch, T)
     Bv1 = np.einsum("in,enm,im->ei", T, P_next, T)
     bias_var = (1.0 - w)[:, None] * Bv0[e0] + w[:, None] * Bv1[e1]
-    xb = h.xb[e0] + nav
-    states = h.states.copy()
-    biases = xb @ T.T
+    states = h.states
+    covs_pre = None
     if s > 0:
-        x0 = tuple(states[0])
-        e_start = nav[0]
-        x0c, xb0c = mdl.apply_correction(x0, h.xb[0].copy(), e_start)
-        Pstart = P_epoch[0].copy()
-        pre_states, pre_covs = _back_propagate(run, model, x0c, xb0c, Pstart, s, k_cov)
-        b0 = (xb0c @ T.T)[None, :]
+        dx0 = np.zeros(model.n) if err_epoch is None else err_epoch[0]
+        x0c, xb0c = mdl.apply_correction(tuple(states[0]), h.xb[0].copy(), dx0)
+        pre_states, covs_pre = _back_propagate(run, model, x0c, xb0c, P_epoch[0].copy(), s, k_cov)
         states = np.vstack([pre_states, states])
-        nav = np.vstack([np.zeros((s, model.n)), nav])
-        cov = np.concatenate([pre_covs[:, :9, :9], cov])
-        bias_var = np.vstack([np.einsum("in,enm,im->ei", T, pre_covs, T), bias_var])
-        biases = np.vstack([np.repeat(b0, s, axis=0), biases])
+        err = np.vstack([np.zeros((s, 15)), err])
+        bias_var = np.vstack([np.einsum("in,enm,im->ei", T, covs_pre, T), bias_var])
+        biases = np.vstack([np.repeat((xb0c @ T.T)[None, :], s, axis=0), biases])
     # apply the navigation errors to the nominal states (vectorised apply_correction)
     lat, lon, hgt = states[:, 0], states[:, 1], states[:, 2]
     sl = np.sin(lat)
     wq = np.sqrt(1.0 - mdl.E2 * sl * sl)
     RN = mdl.A_M / wq
     RM = RN * (1.0 - mdl.E2) / wq**2
-    lat_c = lat + nav[:, 0] / (RM + hgt)
-    lon_c = lon + nav[:, 1] / ((RN + hgt) * np.cos(lat))
-    h_c = hgt - nav[:, 2]
-    vel_l = states[:, 3:6] + nav[:, 3:6]
-    R_lb = exp_so3(nav[:, 6:9]) @ states[:, 6:15].reshape(-1, 3, 3)
+    lat_c = lat + err[:, 0] / (RM + hgt)
+    lon_c = lon + err[:, 1] / ((RN + hgt) * np.cos(lat))
+    h_c = hgt - err[:, 2]
+    vel_l = states[:, 3:6] + err[:, 3:6]
+    R_lb = exp_so3(err[:, 6:9]) @ states[:, 6:15].reshape(-1, 3, 3)
     frame = run.frame
     pos_n = frame.to_n(np.degrees(lat_c), np.degrees(lon_c), h_c)
     R_nl = frame.R_en0.T @ R_en(lat_c, lon_c)
-    B = np.zeros((N, 9, 9))
-    for k in range(3):
-        B[:, 3 * k:3 * k + 3, 3 * k:3 * k + 3] = R_nl
-    cov_n = B @ cov @ np.swapaxes(B, 1, 2)
+    # covariance of (pos, vel, φ) rotated from the local-level frame to n, chunk by chunk
+    cov_n = np.empty((N, 9, 9))
+    C0 = P_epoch[:, :9, :9]
+    C1 = P_next[:, :9, :9]
+    if covs_pre is not None:
+        cov_n[:s] = covs_pre[:, :9, :9]
+    for a in range(0, len(idx), chunk):
+        b = min(len(idx), a + chunk)
+        wc = w[a:b, None, None]
+        cov_n[s + a:s + b] = (1.0 - wc) * C0[e0[a:b]] + wc * C1[e1[a:b]]
+    for a in range(0, N, chunk):
+        b = min(N, a + chunk)
+        B = np.zeros((b - a, 9, 9))
+        for k in range(3):
+            B[:, 3 * k:3 * k + 3, 3 * k:3 * k + 3] = R_nl[a:b]
+        c = B @ cov_n[a:b] @ np.swapaxes(B, 1, 2)
+        cov_n[a:b] = 0.5 * (c + np.swapaxes(c, 1, 2))
     return Trajectory(t_s=t, pos_n=pos_n, vel_n=np.einsum("kij,kj->ki", R_nl, vel_l),
-                      quat_nb_wxyz=quat_wxyz_from_R(R_nl @ R_lb), cov_nav=0.5 * (cov_n + np.swapaxes(cov_n, 1, 2)),
+                      quat_nb_wxyz=quat_wxyz_from_R(R_nl @ R_lb), cov_nav=cov_n,
                       accel_bias_b=biases[:, 0:3], gyro_bias_b=biases[:, 3:6],
                       sigma_bias=np.sqrt(np.maximum(bias_var, 0.0)))
 
@@ -230,7 +241,7 @@ def solve(run: Run, settings: EkfSettings = EkfSettings(), progress=None) -> Sol
     final = "ekf_forward"
     if settings.rts:
         t3 = time.perf_counter()
-        e_s, P_s = rts(h, progress)
+        e_s, P_s = rts(h, progress, in_place=True)      # the forward output is already written
         timings["smoother"] = time.perf_counter() - t3
         t4 = time.perf_counter()
         solutions["ekf_rts"] = _trajectory(run, model, h, e_s, P_s, P_s, k_cov)
