@@ -260,7 +260,7 @@ def solve(run: Run, settings: EkfSettings = EkfSettings(), progress=None) -> Sol
         info["accel_scale_factor_ppm"] = [float(v) * 1e6 for v in h.xb[-1, model.sa:model.sa + 3]]
     if model.sg is not None:
         info["gyro_scale_factor_ppm"] = [float(v) * 1e6 for v in h.xb[-1, model.sg:model.sg + 3]]
-    return SolverOutput(solver="ekf", solutions=solutions, final=final, innovations=_innovations(h),
+    return SolverOutput(solver="ekf_rts", solutions=solutions, final=final, innovations=_innovations(h),
                         timings_s=timings, info=info)
 
 
