@@ -221,3 +221,17 @@ def test_horizontal_only_gnss_velocity_and_missing_date():
         solve(run.replace(date=None))
     assert solve(run.replace(date=None), EkfSettings(use_magnetometer=False,
                  alignment=dataclasses.replace(EkfSettings().alignment, use_magnetometer=False))).final == "ekf_rts"
+
+
+def test_sensor_models_without_some_error_terms():
+    """Zero sigmas drop their states (no prior and no noise would make the covariance singular)."""
+    c = math.radians(40.0)
+    run, tr = constant_attitude_run(rpy_deg=(2.0, 5.0, 40.0), static_s=20.0, accel_s=10.0,
+                                    accel_n=(math.cos(c), math.sin(c), 0.1), seed=2)
+    m = dataclasses.replace(run.imu_model, accel_turn_on_bias_sigma=(0.0, 0.0, 0.0), gyro_bias_sigma=(0.0, 0.0, 0.0),
+                            accel_scale_factor_sigma=0.0, gyro_scale_factor_sigma=0.0,
+                            accel_bias_sigma=(0.003, 0.003, 0.0))
+    res = solve(run.replace(imu_model=m))
+    names = res.info["states"]
+    assert "ba_cx" not in names and "bg_gmx" not in names and "sax" not in names and "ba_gmz" in names
+    assert np.abs(res.trajectory.pos_n - tr["pos_n"]).max() < 0.5

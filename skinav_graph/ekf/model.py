@@ -41,6 +41,7 @@ import numpy as np
 
 from ..data import Run
 from ..earth import A_M, E2, OMEGA_IE_RADPS
+from ..rotations import log_so3
 from .settings import EkfSettings
 
 
@@ -101,8 +102,13 @@ def make_model(run: Run, settings: EkfSettings, use_mag: bool) -> ErrorModel:
     ba, bg = [], []
 
     def block(prefix: str, sigma, tau, axes="xyz"):
-        start = len(names)
+        """Append a 3-state block, or return None if its sigma is zero on every axis (a state with neither
+        prior nor noise would make the covariance singular); a zero axis gets 1e-3 of the block's largest."""
         sigma, tau = vec3(sigma), vec3(tau)
+        if not (sigma > 0).any():
+            return None
+        sigma = np.maximum(sigma, 1e-3 * sigma.max())
+        start = len(names)
         for k in range(3):
             names.append(f"{prefix}{axes[k]}")
             it = 0.0 if not np.isfinite(tau[k]) else 1.0 / tau[k]
@@ -113,14 +119,16 @@ def make_model(run: Run, settings: EkfSettings, use_mag: bool) -> ErrorModel:
 
     inf3 = np.full(3, np.inf)
     if settings.bias_model == "constant_plus_gauss_markov":
-        ba.append(block("ba_c", m.accel_turn_on_bias_sigma, inf3))
-        bg.append(block("bg_c", m.gyro_turn_on_bias_sigma, inf3))
-        ba.append(block("ba_gm", m.accel_bias_sigma, m.accel_bias_tau_s))
-        bg.append(block("bg_gm", m.gyro_bias_sigma, m.gyro_bias_tau_s))
+        parts = ((ba, "ba_c", m.accel_turn_on_bias_sigma, inf3), (bg, "bg_c", m.gyro_turn_on_bias_sigma, inf3),
+                 (ba, "ba_gm", m.accel_bias_sigma, m.accel_bias_tau_s),
+                 (bg, "bg_gm", m.gyro_bias_sigma, m.gyro_bias_tau_s))
     else:
         sa, sg = m.total_bias_sigma()
-        ba.append(block("ba", sa, m.accel_bias_tau_s))
-        bg.append(block("bg", sg, m.gyro_bias_tau_s))
+        parts = ((ba, "ba", sa, m.accel_bias_tau_s), (bg, "bg", sg, m.gyro_bias_tau_s))
+    for target, prefix, sigma, tau in parts:
+        i = block(prefix, sigma, tau)
+        if i is not None:
+            target.append(i)
     dm = dmf = None
     if use_mag and settings.estimate_mag_disturbance:
         mm = run.mag_model
@@ -140,6 +148,7 @@ def make_model(run: Run, settings: EkfSettings, use_mag: bool) -> ErrorModel:
         gm_sigma = g.sigma_scale * settings.gnss_sigma_scale * np.array([g.pos_sigma_h_m, g.pos_sigma_h_m,
                                                                           g.pos_sigma_v_m])
         eg = block("eg", gm_sigma, g.pos_tau_s, axes="NED")
+        gm_sigma = np.asarray(prior[eg:eg + 3]) if eg is not None else np.zeros(3)
     return ErrorModel(n=len(names), names=tuple(names), ba=tuple(ba), bg=tuple(bg), dm=dm, dmf=dmf, eg=eg, sa=sa, sg=sg,
                       inv_tau=np.array(inv_tau), q_gm=np.array(q_gm), q_accel=scale * vec3(acc_nd) ** 2,
                       q_gyro=scale * vec3(gyr_nd) ** 2, prior_sigma=np.array(prior), gnss_gm_sigma=gm_sigma)
@@ -268,7 +277,6 @@ def state_difference(x_true: tuple, x_est: tuple) -> np.ndarray:
     RM, RN = radii(lat)
     dp = ((x_true[0] - lat) * (RM + h), (x_true[1] - x_est[1]) * (RN + h) * math.cos(lat), -(x_true[2] - h))
     dv = np.array(x_true[3:6]) - np.array(x_est[3:6])
-    from ..rotations import log_so3
     phi = log_so3(R_of(x_true) @ R_of(x_est).T)
     return np.concatenate([dp, dv, phi])
 

@@ -59,8 +59,8 @@ def initial_state(al: Alignment, model: ErrorModel, settings: EkfSettings, use_m
     n = model.n
     cons = model.prior_sigma ** 2
     # sensor priors of the total biases where the static phase is re-observed
-    sa_tot = sum(cons[i:i + 3] for i in model.ba)
-    sg_tot = sum(cons[i:i + 3] for i in model.bg)
+    sa_tot = sum((cons[i:i + 3] for i in model.ba), np.zeros(3))
+    sg_tot = sum((cons[i:i + 3] for i in model.bg), np.zeros(3))
     if static_zupt:
         widen(range(9, 12), None)
         C[9:12, 9:12] = np.diag(sa_tot)
@@ -74,6 +74,8 @@ def initial_state(al: Alignment, model: ErrorModel, settings: EkfSettings, use_m
     noise = np.zeros((n, n))
     xb = np.zeros(n)
     for blocks, col, tot in ((model.ba, 9, sa_tot), (model.bg, 12, sg_tot)):
+        if not blocks:           # a bias-free sensor model: nothing to carry over
+            continue
         if len(blocks) == 1:
             M[blocks[0]:blocks[0] + 3, col:col + 3] = np.eye(3)
             xb[blocks[0]:blocks[0] + 3] = s_hat[col - 9:col - 6]
