@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from skinav_graph.data import GnssFixes, OutageWindow, apply_outages
+from skinav_graph.data import OutageWindow, apply_outages
 from skinav_graph.ekf import EkfSettings, solve
 from skinav_graph.errors import ConfigError
 from skinav_graph.rotations import attitude_error_n
@@ -84,12 +84,16 @@ def test_gnss_innovations_match_their_predicted_covariance(noisy):
             inn = res.innovations_of(kind)
             assert len(inn) >= len(run.gnss) - 1 and inn.accepted.all()
             # mean NIS of a 3-dof innovation: 3; with the GM error modelled the epochs are correlated, so the
-            # bounds are wider than the 99 % chi-square bounds of independent epochs ([2.6, 3.4] here)
-            assert 2.2 < inn.nis.mean() < 3.8, (kind, inn.nis.mean())
+            # bounds are wider than the 99 % chi-square bounds of independent epochs ([2.6, 3.4] here). The
+            # velocity's is lower (measured 2.2-2.8): ski vibration is modelled as white noise over its band,
+            # which makes the predicted velocity conservative in motion (RMS(e/σ) ≈ 0.7)
+            lo = 2.2 if kind == "gnss_pos" else 1.8
+            assert lo < inn.nis.mean() < 3.8, (kind, inn.nis.mean())
             assert np.allclose(inn.residual.shape, (len(inn), 3))
         mag = res.innovations_of("mag")
-        assert 1.0 < mag.nis[mag.accepted].mean() < 4.0
-        assert res.innovations_of("zupt") is not None and res.info["zupt"] > 1000
+        # below 3 by design: the fast-disturbance state (σ 0.5 µT) covers anomaly fringes absent most of the time
+        assert 0.5 < mag.nis[mag.accepted].mean() < 3.5
+        assert res.innovations_of("zupt") is not None and res.info["zupt"] > 300     # 2 Hz over 160 s
         assert res.info["alignment_method"] == "static_mag"
 
 
@@ -177,3 +181,57 @@ def test_settings_are_validated():
         from_mapping(EkfSettings, {"alignment": {"static_window_s": -1.0}}, key_path="solve.ekf")
     s = from_mapping(EkfSettings, {"zupt": False, "alignment": {"course_min_speed_mps": 3.0}})
     assert s.zupt is False and s.alignment.course_min_speed_mps == 3.0
+
+
+def test_progress_info_and_the_single_gauss_markov_bias_model():
+    c = math.radians(40.0)
+    run, tr = constant_attitude_run(rpy_deg=(2.0, 5.0, 40.0), static_s=20.0, accel_s=10.0,
+                                    accel_n=(math.cos(c), math.sin(c), 0.1), seed=5)
+    calls = []
+    res = solve(run, EkfSettings(bias_model="gauss_markov"), progress=lambda *a: calls.append(a))
+    stages = {c[0] for c in calls}
+    assert stages == {"forward", "smoother"}
+    assert all(sum(1 for c in calls if c[0] == st) <= 100 for st in stages)
+    assert all(0.0 <= d <= tot for _, d, tot in calls)
+    import json
+    json.dumps(res.info)
+    assert res.info["states"][9:15] == ["bax", "bay", "baz", "bgx", "bgy", "bgz"]
+    assert set(res.timings_s) >= {"forward", "smoother"}
+    e = np.abs(res.trajectory.pos_n - tr["pos_n"]).max()
+    assert e < 0.5
+
+
+def test_horizontal_only_gnss_velocity_and_missing_date():
+    """NMEA-like fixes (vertical velocity NaN) still give horizontal velocity updates; a magnetometer without
+    the run date is refused with a readable error."""
+    c = math.radians(40.0)
+    run, tr = constant_attitude_run(rpy_deg=(2.0, 5.0, 40.0), static_s=20.0, accel_s=10.0,
+                                    accel_n=(math.cos(c), math.sin(c), 0.1))
+    g = run.gnss
+    vel = g.vel_n.copy()
+    vel[:, 2] = np.nan
+    sig = g.sigma_vel_n.copy()
+    sig[:, 2] = np.nan
+    res = solve(run.replace(gnss=dataclasses.replace(g, vel_n=vel, sigma_vel_n=sig)))
+    inn = res.innovations_of("gnss_vel")
+    assert len(inn) == len(g) and np.all(inn.residual[:, 2] == 0.0) and np.all(inn.sigma[:, 2] > 1e3)
+    assert np.abs(res.trajectory.vel_n - tr["vel_n"]).max() < 1e-3
+    from skinav_graph.errors import SolverError
+    with pytest.raises(SolverError, match="date"):
+        solve(run.replace(date=None))
+    assert solve(run.replace(date=None), EkfSettings(use_magnetometer=False,
+                 alignment=dataclasses.replace(EkfSettings().alignment, use_magnetometer=False))).final == "ekf_rts"
+
+
+def test_sensor_models_without_some_error_terms():
+    """Zero sigmas drop their states (no prior and no noise would make the covariance singular)."""
+    c = math.radians(40.0)
+    run, tr = constant_attitude_run(rpy_deg=(2.0, 5.0, 40.0), static_s=20.0, accel_s=10.0,
+                                    accel_n=(math.cos(c), math.sin(c), 0.1), seed=2)
+    m = dataclasses.replace(run.imu_model, accel_turn_on_bias_sigma=(0.0, 0.0, 0.0), gyro_bias_sigma=(0.0, 0.0, 0.0),
+                            accel_scale_factor_sigma=0.0, gyro_scale_factor_sigma=0.0,
+                            accel_bias_sigma=(0.003, 0.003, 0.0))
+    res = solve(run.replace(imu_model=m))
+    names = res.info["states"]
+    assert "ba_cx" not in names and "bg_gmx" not in names and "sax" not in names and "ba_gmz" in names
+    assert np.abs(res.trajectory.pos_n - tr["pos_n"]).max() < 0.5

@@ -1,7 +1,8 @@
 """The forward pass: strapdown at every IMU sample, covariance at every covariance epoch, closed-loop updates.
 
-Covariance epochs are every ``covariance_interval_s``, at every GNSS fix and zero-velocity update (each is
-processed at the IMU sample nearest its time stamp, the offset taken into the model) and at the last sample.
+Covariance epochs are every ``covariance_interval_s`` while moving, at every zero-velocity update while at
+rest, at every GNSS fix (each processed at the IMU sample nearest its time stamp, the offset taken into the
+model) and at the last sample.
 At an epoch the transition Φ over the interval since the previous epoch is built from the interval's
 specific-force increment and mean attitude (:class:`.model.Transition`), P⁻ = Φ P⁺ Φᵀ + Q_d, then all the
 epoch's measurements are stacked into one update linearised at the predicted nominal state: each group
@@ -30,8 +31,6 @@ from ..strapdown import from_n, state_tuple, step_tuple
 from . import model as mdl
 from .model import ErrorModel, Transition
 from .settings import EkfSettings
-
-DEG = math.pi / 180.0
 
 
 @dataclass
@@ -81,8 +80,10 @@ def _events(run: Run, al: Alignment, settings: EkfSettings, use_mag: bool, start
     for i, j in zip(sel, nearest(g.t_s[sel])):
         if j < start:
             continue
+        if j == start:          # the filter starts after the initial epoch: take it one sample later
+            j = min(start + 1, n - 1)
         ev.setdefault(int(j), []).append(("gnss_pos", int(i), float(g.t_s[i] - t[j])))
-        if settings.use_gnss_velocity and g.has_velocity[i]:
+        if settings.use_gnss_velocity and g.vel_n is not None and np.isfinite(g.vel_n[i]).any():
             ev[int(j)].append(("gnss_vel", int(i), float(g.t_s[i] - t[j])))
     mag = np.zeros((0, 3))
     if use_mag:
@@ -115,7 +116,14 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
     ev, mag_ev, zaru_mean = _events(run, al, settings, use_mag, start)
     dt_med = float(np.median(np.diff(t)))
     k_cov = max(1, int(round(settings.covariance_interval_s / dt_med)))
-    epoch_set = set(range(start + k_cov, N, k_cov)) | set(ev) | {N - 1}   # the last sample closes the history
+    regular = np.arange(start + k_cov, N, k_cov)
+    if settings.zupt:
+        # at rest the zero-velocity epochs suffice: nothing turns or accelerates between them
+        still = np.zeros(N, bool)
+        for a, b in static_intervals(al.static_mask, t):
+            still[a:b] = True
+        regular = regular[~still[regular]]
+    epoch_set = set(regular.tolist()) | set(ev) | {N - 1}   # the last sample closes the history
     epoch_set.discard(start)
     epochs = np.array([start] + sorted(j for j in epoch_set if start < j < N), dtype=np.int64)
     E = len(epochs)
@@ -138,7 +146,10 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
         gm = run.gnss_model
         white_model = gscale * np.array([gm.pos_white_h_m, gm.pos_white_h_m, gm.pos_white_v_m])
         gnss_var = np.maximum(gnss_var - model.gnss_gm_sigma**2, np.maximum(white_model, 1e-3) ** 2)
-    gvel_var = None if g.sigma_vel_n is None else (g.sigma_vel_n * gscale) ** 2
+    gvel_var = gvel_have = None
+    if g.vel_n is not None:
+        gvel_have = np.isfinite(g.vel_n)
+        gvel_var = np.where(gvel_have, (np.nan_to_num(g.sigma_vel_n, nan=1.0) * gscale) ** 2, 1e8)
     h_n = np.zeros(3)
     mag_var = 0.0
     mag_field = np.zeros((0, 3))
@@ -252,7 +263,8 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
                     groups.append((kind, tj + dt_off, nu, H, gnss_var[i], gate))
                 elif kind == "gnss_vel":
                     theta = mdl.n_to_l_angle(x[0], x[1], lat0, lon0)
-                    v_l = mdl.rotate_n_to_l(g.vel_n[i], theta)
+                    have = gvel_have[i]
+                    v_l = mdl.rotate_n_to_l(np.where(have, g.vel_n[i], 0.0), theta)
                     sl, cl = math.sin(x[0]), math.cos(x[0])
                     RM, RN = mdl.radii(x[0])
                     w_il = np.array([OMEGA_IE_RADPS * cl + x[4] / (RN + x[2]), -x[3] / (RM + x[2]),
@@ -262,6 +274,8 @@ def forward(run: Run, al: Alignment, settings: EkfSettings, model: ErrorModel, P
                     omega = np.array(((wq[0] - bgx) * kgx, (wq[1] - bgy) * kgy, (wq[2] - bgz) * kgz))
                     nu, H = mdl.gnss_vel_residual(x, xb, model, arm, omega, w_il, accel_l, dt_off, v_l,
                                                   (kgx, kgy, kgz))
+                    if not have.all():      # e.g. NMEA: horizontal only; the missing axis carries no information
+                        nu = np.where(have, nu, 0.0)
                     groups.append((kind, tj + dt_off, nu, H, gvel_var[i], gate3))
                 else:   # zero velocity (+ zero angular rate)
                     nu, H = mdl.zupt_residual(x, model)
