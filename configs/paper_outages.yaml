@@ -1,7 +1,7 @@
 # The paper's outage experiment (Waegli & Skaloud, Tables 1-3) on simulated data: four runs (giant slalom and
 # downhill, two seeds each) with the MTi-class IMU and L1 float GPS at 1 Hz, GNSS outages of 5/10/15 s starting
 # 10-15 s after the motion starts (spread over the runs), each solved without and with magnetometer updates by
-# the factor graph (batch) and the EKF + RTS smoother.  Run:  python scripts/paper_campaign.py
+# every solver: the factor graph (batch, iSAM2, fixed-lag) and the EKF + RTS smoother.  Run:  python scripts/paper_campaign.py
 #                                                        or:  python -m skinav_graph campaign configs/paper_outages.yaml
 name: paper_outages
 runs:
@@ -16,7 +16,7 @@ outages:
   durations_s: [0.0, 5.0, 10.0, 15.0]
   start_after_motion_s: [10.0, 15.0]
 magnetometer: [false, true]
-solvers: [graph_batch, ekf_rts]
+solvers: [graph_batch, graph_isam2, graph_fixed_lag, ekf_rts]
 rms_table_magnetometer: false
 workers: 0                          # one local process per core
 output:

@@ -12,7 +12,7 @@ runs:
 outages:
   durations_s: [0.0]
 magnetometer: [false]
-solvers: [graph_batch, ekf_rts]
+solvers: [graph_batch, graph_isam2, graph_fixed_lag, ekf_rts]
 rms_table_magnetometer: false
 workers: 0
 output:

@@ -74,13 +74,13 @@ def _simulation_settings(args):
     return from_mapping(SimulationSettings, data, file=args.settings)
 
 
-def cmd_solve(args) -> int:
+def _solve(config, args, *, solvers, out_dir, report=None) -> int:
+    """Solve with progress bars, print the metrics table and the output folder (solve and demo)."""
     from .pipeline import solve_config
     bars = _Bars(not args.quiet)
     t0 = time.perf_counter()
     try:
-        res = solve_config(args.config, solvers=tuple(args.solver) if args.solver else None, out_dir=args.out,
-                           rerun=args.rerun, report=False if args.no_report else None, progress=bars)
+        res = solve_config(config, solvers=solvers, out_dir=out_dir, rerun=args.rerun, report=report, progress=bars)
     finally:
         bars.close()
     _log(args.quiet, f"solved {res.run.name} with {', '.join(res.outputs)} in {time.perf_counter() - t0:.1f} s "
@@ -89,6 +89,11 @@ def cmd_solve(args) -> int:
         print(_metrics_table(res.metrics), file=sys.stderr)
     print(res.out_dir)
     return 0
+
+
+def cmd_solve(args) -> int:
+    return _solve(args.config, args, solvers=tuple(args.solver) if args.solver else None, out_dir=args.out,
+                  report=False if args.no_report else None)
 
 
 _UNITS = {"e": "m", "n": "m", "h": "m", "horizontal": "m", "3d": "m", "ve": "m/s", "vn": "m/s", "vd": "m/s",
@@ -111,7 +116,6 @@ def _metrics_table(metrics: dict) -> str:
 def cmd_demo(args) -> int:
     """Simulate the embedded demo (a giant-slalom run) and solve it: the README's first command."""
     from .io.loader import write_run_folder
-    from .pipeline import solve_config
     from .sim import SimulationSettings, simulate
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -119,17 +123,8 @@ def cmd_demo(args) -> int:
     cfg_path = write_run_folder(out / "run", run, header=f"# skinav_graph {__version__}: embedded demo, "
                                                          f"simulated {DEMO_SCENARIO}, seed {DEMO_SEED}\n")
     _log(args.quiet, f"demo run simulated in {time.perf_counter() - t0:.1f} s -> {cfg_path}")
-    bars = _Bars(not args.quiet)
-    try:
-        res = solve_config(cfg_path, solvers=tuple(args.solver) if args.solver else DEMO_SOLVERS, out_dir=out / "solution",
-                           rerun=args.rerun, progress=bars)
-    finally:
-        bars.close()
-    _log(args.quiet, f"solved with {', '.join(res.outputs)} in {time.perf_counter() - t0:.1f} s in all -> {res.out_dir}")
-    if res.metrics and not args.quiet:
-        print(_metrics_table(res.metrics), file=sys.stderr)
-    print(res.out_dir)
-    return 0
+    return _solve(cfg_path, args, solvers=tuple(args.solver) if args.solver else DEMO_SOLVERS,
+                  out_dir=out / "solution")
 
 
 def cmd_campaign(args) -> int:
