@@ -100,11 +100,12 @@ def test_shipped_paper_campaigns_describe_the_papers_grid():
     from pathlib import Path
 
     from skinav_graph.campaign import grid, load_campaign
+    from skinav_graph.pipeline import SOLVERS
     configs = Path(__file__).resolve().parents[1] / "configs"
     out = load_campaign(configs / "paper_outages.yaml")
     runs = {f"{s}_seed{k}": f"{s}{k}.yaml" for s in out.runs.scenarios for k in out.runs.seeds}
     cells = grid(out, runs)
-    assert len(runs) == 4 and len(cells) == 4 * 4 * 2 and set(out.solvers) == {"graph_batch", "ekf_rts"}
+    assert len(runs) == 4 and len(cells) == 4 * 4 * 2 and set(out.solvers) == set(SOLVERS)
     assert sorted({c.outage_s for c in cells}) == [0.0, 5.0, 10.0, 15.0]
     assert sorted({c.outage_start_s for c in cells}) == pytest.approx([10.0, 10.0 + 5 / 3, 10.0 + 10 / 3, 15.0])
     assert out.runs.simulation["imu_profile"] == "mti_class" and out.runs.simulation["gnss_profile"] == "l1_float"

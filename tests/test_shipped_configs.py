@@ -1,0 +1,33 @@
+"""Every shipped configuration loads, and the real-data runs solve end to end (when the data sets are present)."""
+import json
+from pathlib import Path
+
+import pytest
+
+from skinav_graph.campaign import CampaignConfig, load_campaign
+from skinav_graph.cli import main
+from skinav_graph.config import load_config
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+SHARED = CONFIGS.parents[1] / "shared" / "data"
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_config_loads(path):
+    text = path.read_text()
+    if "\nruns:" in text or text.startswith("runs:"):
+        assert isinstance(load_campaign(path), CampaignConfig)
+    else:
+        assert load_config(path).name
+
+
+@pytest.mark.skipif(not SHARED.exists(), reason="the real data sets (../shared/data) are not on this machine")
+@pytest.mark.parametrize("name,solver", [("walk_rtklib", "graph_batch"), ("drive_rtklib", "ekf_rts")])
+def test_real_data_configs_solve_and_score_on_withheld_fixes(name, solver, tmp_path):
+    assert main(["solve", str(CONFIGS / f"{name}.yaml"), "--solver", solver, "--out", str(tmp_path / "o"),
+                 "--no-report", "--quiet"]) == 0
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())[solver]
+    assert m["reference"].startswith("withheld GNSS fixes")
+    assert m["samples"] > 100
+    assert m["rms"]["3d"] < 0.5            # decimetres through 15 s outages (GNSS interpolation: 2.5 m / 16 m)
+    assert m["nees"]["mean"] < 15          # the tuned densities keep the covariance near honest (3 dof)
