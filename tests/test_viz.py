@@ -350,3 +350,22 @@ def test_run_viewer_reports_a_viewer_that_could_not_open(capsys):
     assert view.run_viewer([sys.executable, "-c", "import sys; sys.stderr.write('INFO ok\\n')"]) == 0
     assert view.run_viewer([sys.executable, "-c", "raise SystemExit(3)"]) == 3
     assert view.run_viewer(["/nonexistent/rerun-viewer"]) == 1
+
+
+def test_recording_uses_the_pipelines_evaluations(tmp_path, monkeypatch):
+    """solve evaluates once: handed the evaluations, the recording does not evaluate again and plots them."""
+    from conftest import make_small_run
+
+    from skinav_graph.evaluate import evaluate
+    from skinav_graph.solution import SolverOutput
+    from skinav_graph.viz import recording
+
+    run = make_small_run()
+    out = {"s": SolverOutput("s", {"sol": run.reference}, "sol")}
+    evs = {"sol": evaluate(run.reference, run.reference, estimate_boresight=False)}
+
+    def no_evaluate(*a, **k):
+        raise AssertionError("evaluated again")
+    monkeypatch.setattr(recording, "evaluate", no_evaluate)
+    recording.write_recording(tmp_path / "r.rrd", run, out, {"sol": evs["sol"].metrics}, evaluations=evs)
+    assert (tmp_path / "r.rrd").stat().st_size > 0

@@ -70,9 +70,11 @@ def write_solve_outputs(out_dir: str | Path, run, outputs: dict[str, SolverOutpu
             single.write_report(stage, run, outputs, metrics, evaluations=evaluations)
         if cfg.output.rerun:
             from ..viz import recording
-            recording.write_recording(stage / cfg.output.rerun, run, outputs, metrics, evaluation=dict(
-                estimate_boresight=cfg.evaluation.boresight, estimate_time_offset=cfg.evaluation.time_offset,
-                max_time_offset_s=cfg.evaluation.max_time_offset_s, interpolation=cfg.evaluation.interpolation))
+            recording.write_recording(stage / cfg.output.rerun, run, outputs, metrics, evaluations=evaluations,
+                                      evaluation=dict(estimate_boresight=cfg.evaluation.boresight,
+                                                      estimate_time_offset=cfg.evaluation.time_offset,
+                                                      max_time_offset_s=cfg.evaluation.max_time_offset_s,
+                                                      interpolation=cfg.evaluation.interpolation))
         files = tuple(sorted(p.name for p in stage.iterdir()))
     return files
 

@@ -72,7 +72,7 @@ _FOLLOW_DISTANCE_M, _FOLLOW_HEIGHT_M = 18.0, 7.0   # camera of the "following" 3
 def write_recording(path: Path, run: Run, outputs: dict[str, SolverOutput], metrics: dict, *,
                     app_id: str = "skinav_graph", evaluation: Mapping[str, Any] | None = None,
                     series_rate_hz: float = 20.0, ellipsoid_rate_hz: float = 10.0,
-                    band_interval_s: float = 1.0) -> None:
+                    band_interval_s: float = 1.0, evaluations: Mapping[str, Any] | None = None) -> None:
     """Write the recording of ``run`` and its solutions to ``path`` (.rrd), atomically.
 
     ``outputs`` maps solver name -> :class:`SolverOutput`; every named solution of every solver is drawn.
@@ -81,7 +81,8 @@ def write_recording(path: Path, run: Run, outputs: dict[str, SolverOutput], metr
     run's motion window and outages, with ``evaluation`` as its options (``estimate_boresight``,
     ``estimate_time_offset``, ``max_time_offset_s``, ``interpolation``); when None they are inferred per
     solution from its metrics entry (:func:`evaluation_options`) so that the plots show what metrics.json
-    scored. The file is written under a temporary name in the same folder and renamed when complete.
+    scored. ``evaluations`` (solution name -> Evaluation, as the pipeline computed them) are used as they are
+    instead. The file is written under a temporary name in the same folder and renamed when complete.
     """
     import rerun as rr
 
@@ -97,7 +98,7 @@ def write_recording(path: Path, run: Run, outputs: dict[str, SolverOutput], metr
         rec.save(tmp, default_blueprint=_blueprint(run, outputs, solutions))
         rec.send_recording_name(run.name)
         _Writer(rec, run, outputs, solutions, metrics, evaluation, series_rate_hz, ellipsoid_rate_hz,
-                band_interval_s).write()
+                band_interval_s, evaluations).write()
         rec.flush()
         rec.disconnect()      # writes the footer and closes the file
         os.replace(tmp, path)
@@ -215,10 +216,11 @@ def _innovation_axes(kind: str, k: int) -> tuple[str, ...]:
 # ---- what goes into the file ------------------------------------------------------------------------------
 class _Writer:
     def __init__(self, rec, run: Run, outputs, solutions, metrics, evaluation, series_rate_hz, ellipsoid_rate_hz,
-                 band_interval_s):
+                 band_interval_s, evaluations=None):
         import rerun as rr
         self.rr, self.rec, self.run, self.outputs, self.metrics = rr, rec, run, outputs, metrics or {}
         self.evaluation = None if evaluation is None else dict(evaluation)
+        self.evaluations = dict(evaluations or {})
         self.notes: list[tuple[float, str, str]] = []       # (t, text, level) for the event log
         self.solutions = solutions
         self.series_rate_hz, self.ellipsoid_rate_hz, self.band_interval_s = (series_rate_hz, ellipsoid_rate_hz,
@@ -369,13 +371,16 @@ class _Writer:
         if run.reference is None:
             return
         for name, (_, traj) in self.solutions.items():
-            opts = self.evaluation if self.evaluation is not None else evaluation_options(self.metrics.get(name))
-            try:
-                errors = evaluate(traj, run.reference, motion_window=(run.motion_start_s, run.motion_end_s),
-                                  windows=run.outages, **opts).errors
-            except DataError as err:      # e.g. no overlap with the reference: draw everything else
-                self.notes.append((float(traj.t_s[0]), f"{name}: no error series ({err})", "WARN"))
-                continue
+            if name in self.evaluations:
+                errors = self.evaluations[name].errors
+            else:
+                opts = self.evaluation if self.evaluation is not None else evaluation_options(self.metrics.get(name))
+                try:
+                    errors = evaluate(traj, run.reference, motion_window=(run.motion_start_s, run.motion_end_s),
+                                      windows=run.outages, **opts).errors
+                except DataError as err:      # e.g. no overlap with the reference: draw everything else
+                    self.notes.append((float(traj.t_s[0]), f"{name}: no error series ({err})", "WARN"))
+                    continue
             idx = np.arange(0, len(errors), _stride(errors.t_s, self.series_rate_hz))
             t, values = errors.t_s[idx], errors.values[idx]
             sigma = None if errors.sigma is None else errors.sigma[idx]
