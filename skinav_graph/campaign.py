@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from .config import SOLVER_NAMES, _yaml_load, load_config
+from .config import SOLVER_NAMES, load_config, yaml_mapping
 from .errors import ConfigError
 from .settings import from_mapping, setting, to_mapping
 
@@ -59,10 +59,7 @@ class CampaignConfig:
 
 def load_campaign(path: str | Path) -> CampaignConfig:
     path = Path(path)
-    data = _yaml_load(path)
-    if not isinstance(data, dict):
-        raise ConfigError("expected a mapping at the top level of the campaign file", file=path)
-    cfg = from_mapping(CampaignConfig, data, file=str(path))
+    cfg = from_mapping(CampaignConfig, yaml_mapping(path, "the campaign file"), file=str(path))
     if not cfg.runs.scenarios and not cfg.runs.folders:
         raise ConfigError("give scenarios to simulate or run folders", key_path="runs", file=str(path))
     if not cfg.magnetometer or not cfg.solvers or not cfg.outages.durations_s:

@@ -63,12 +63,12 @@ def cmd_simulate(args) -> int:
 
 
 def _simulation_settings(args):
-    from .config import _yaml_load
+    from .config import yaml_mapping
     from .settings import from_mapping
     from .sim import SimulationSettings
     data = {}
     if args.settings:
-        data = _yaml_load(Path(args.settings)) or {}
+        data = yaml_mapping(Path(args.settings), "the simulation settings")
     if args.noise_free:
         data = {**data, "sensor_errors": False}
     return from_mapping(SimulationSettings, data, file=args.settings)

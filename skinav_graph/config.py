@@ -289,13 +289,18 @@ def _yaml_load(path: Path) -> Any:
         raise ConfigError(f"not valid YAML{where}: {problem}", file=path) from None
 
 
+def yaml_mapping(path: Path, what: str) -> dict:
+    """The top-level mapping of a YAML settings file (``what`` names the kind of file in the message)."""
+    data = _yaml_load(path)
+    if not isinstance(data, dict):
+        raise ConfigError(f"expected a mapping at the top level of {what}", file=path)
+    return data
+
+
 def load_config(path: str | Path) -> RunConfig:
     """Read and validate ``run.yaml``."""
     path = Path(path)
-    data = _yaml_load(path)
-    if not isinstance(data, dict):
-        raise ConfigError("expected a mapping at the top level of run.yaml", file=path)
-    cfg = from_mapping(RunConfig, data, file=str(path))
+    cfg = from_mapping(RunConfig, yaml_mapping(path, "run.yaml"), file=str(path))
     _check(cfg, path)
     return cfg
 

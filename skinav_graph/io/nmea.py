@@ -51,7 +51,7 @@ from ..data import GnssFixes
 from ..errors import DataError, InputFileError
 from ..settings import setting
 from . import timesys
-from ._common import ReadReport, check_increasing, read_lines, require
+from ._common import ReadReport, check_increasing, parse_float, read_lines, require
 
 KNOT_MPS = 1852.0 / 3600.0
 TALKERS = ("GP", "GN", "GL", "GA", "BD", "GB", "GQ", "QZ")
@@ -114,13 +114,7 @@ def _num(path, line: int, msg, name: str, what: str, *, required: bool = True) -
         if required:
             raise InputFileError(path, f"{msg.sentence_type}: {what} is empty", line=line)
         return None
-    try:
-        v = float(s)
-    except ValueError:
-        raise InputFileError(path, f"{msg.sentence_type}: {what}: cannot parse {s!r} as a number", line=line) from None
-    if not math.isfinite(v):
-        raise InputFileError(path, f"{msg.sentence_type}: {what}: {s!r} is not finite", line=line)
-    return v
+    return parse_float(path, line, s, f"{msg.sentence_type}: {what}")
 
 
 def _tod(path, line: int, msg) -> float | None:
