@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from .config import SOLVER_NAMES, load_config, yaml_mapping
+from .config import SOLVER_NAMES, dump_yaml, load_config, yaml_mapping
 from .errors import ConfigError
 from .settings import from_mapping, setting, to_mapping
 
@@ -214,6 +214,9 @@ def run_campaign(path: str | Path, *, out_dir: str | Path | None = None, schedul
             tables = tables_mod.campaign_tables(records, rms_magnetometer=cfg.rms_table_magnetometer)
             wall = time.perf_counter() - t0
             tables_mod.write_campaign_tables(stage, cfg.name, tables, records, wall_s=wall)
+            (stage / "config_resolved.yaml").write_text(
+                "# skinav_graph: campaign configuration as resolved for this output\n" + dump_yaml(to_mapping(cfg)),
+                encoding="utf-8")
             if cfg.output.report:
                 from .report import campaign_report
                 campaign_report.write_campaign_report(stage, cfg, records, tables, wall_s=wall)

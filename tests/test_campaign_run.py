@@ -44,7 +44,7 @@ def test_ci_campaign_runs_end_to_end_locally(local_result):
     # maxima over a window are at least the RMS over the same motion
     assert all(t["table2"][final]["GNSS throughout"][k] >= rms[k] for k in KEYS)
     out = res.out_dir
-    for name in ("tables.md", "tables.csv", "tables.json", "records.json", "campaign_report.html",
+    for name in ("tables.md", "tables.csv", "tables.json", "records.json", "config_resolved.yaml", "campaign_report.html",
                  "campaign_report.md", "runs/giant_slalom_seed1/run.yaml"):
         assert (out / name).is_file(), name
     saved = json.loads((out / "tables.json").read_text(encoding="utf-8"))
