@@ -374,7 +374,6 @@ def _align_static(run: Run, static_mask: np.ndarray, interval: tuple[int, int], 
     t = imu.t_s
     a, b = interval
     frame = run.frame
-    n_samples = b - a
     duration = float(t[b - 1] - t[a])
     f_mean = imu.specific_force_b[a:b].mean(axis=0)
     w_mean = imu.angular_rate_b[a:b].mean(axis=0)

@@ -4,7 +4,7 @@ import dataclasses
 import pytest
 import yaml
 
-from skinav_graph.config import RunConfig, config_from_dict, load_config, resolved_mapping, resolved_yaml
+from skinav_graph.config import config_from_dict, load_config, resolved_mapping, resolved_yaml
 from skinav_graph.errors import ConfigError
 
 BASE = {"name": "r", "inputs": {"imu": {"file": "imu.csv"}, "gnss": {"file": "gnss.csv"}}}

@@ -6,7 +6,7 @@ from skinav_graph.data import Trajectory
 from skinav_graph.errors import DataError
 from skinav_graph.evaluate import estimate_boresight, estimate_time_offset, evaluate, interpolate_trajectory
 from skinav_graph.rotations import (R_from_euler, attitude_error_n, euler_from_R, euler_jacobian_phi_n, exp_so3,
-                                    quat_wxyz_from_R, wrap_angle)
+                                    wrap_angle)
 from tests.evaluate_cases import from_arrays, trajectory, truth
 
 

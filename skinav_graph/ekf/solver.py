@@ -81,7 +81,7 @@ def initial_state(al: Alignment, model: ErrorModel, settings: EkfSettings, use_m
             xb[blocks[0]:blocks[0] + 3] = s_hat[col - 9:col - 6]
             continue
         ic, ig = blocks
-        var_c, var_g = cons[ic:ic + 3], cons[ig:ig + 3]
+        var_g = cons[ig:ig + 3]
         W = np.where(tot > 0, var_g / np.where(tot > 0, tot, 1.0), 0.0)
         M[ic:ic + 3, col:col + 3] = np.diag(1.0 - W)
         M[ig:ig + 3, col:col + 3] = np.diag(W)

@@ -38,9 +38,7 @@ def full_rate(model: GraphModel, st: KeyframeStates, cov_gtsam: np.ndarray | Non
     in GTSAM's ordering [X(k) (rotation, translation), V(k), B(k) (accel, gyro)]."""
     kf = model.kf
     imu = model.imu
-    K = len(kf)
     n = len(imu)
-    nint = K - 1
     mo = piece_motion(kf, imu.specific_force_b, imu.angular_rate_b, st.accel_bias_b[:-1], st.gyro_bias_b[:-1])
     iv = model.interval_of_piece
     tau = mo.tau_s

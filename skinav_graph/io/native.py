@@ -26,7 +26,6 @@ import numpy as np
 from ..data import NAV_STATE_NAMES, Gates, GnssFixes, ImuSamples, MagSamples, Trajectory
 from ..errors import InputFileError
 from ..rotations import euler_from_R
-from .atomic import atomic_write_text
 from .tables import format_table, read_table
 
 IMU_COLUMNS = ("t_s", "specific_force_x_mps2", "specific_force_y_mps2", "specific_force_z_mps2",
@@ -195,6 +194,3 @@ def read_gates(path: str | Path) -> Gates:
         raise InputFileError(path, "gate names must be unique")
     return Gates(tuple(names), np.array(pos).reshape(-1, 3))
 
-
-def write_text(path: Path, text: str) -> None:
-    atomic_write_text(path, text)

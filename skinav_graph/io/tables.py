@@ -13,7 +13,6 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import InputFileError
-from .atomic import atomic_write_text
 
 
 def format_table(columns: Sequence[str], data: np.ndarray, comments: Sequence[str] = (),
@@ -45,11 +44,6 @@ def format_table(columns: Sequence[str], data: np.ndarray, comments: Sequence[st
     out.write("\n".join(row_fmt % tuple(r) for r in rows))
     out.write("\n")
     return out.getvalue()
-
-
-def write_table(path: str | Path, columns: Sequence[str], data: np.ndarray, comments: Sequence[str] = (),
-                int_columns: Sequence[str] = (), formats: Sequence[str] | None = None) -> None:
-    atomic_write_text(path, format_table(columns, data, comments, int_columns, formats))
 
 
 def read_table(path: str | Path, expected: Sequence[str], *, kind: str,
