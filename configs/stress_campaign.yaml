@@ -4,12 +4,18 @@
 # 1.5x of clean (2x for clipping and IMU gaps), mean NEES inside its 95 % bounds.
 #   python -m skinav_graph campaign configs/stress_campaign.yaml
 # Fault times are seconds after the motion start (the first sample when the recording starts in motion).
+# Combined faults (issue 19): the same scenarios recorded as a consumer logger delivers them — a consumer-grade IMU,
+# the record starting in motion (run variant 'consumer_moving', the baseline of its faults) — with each of the
+# faults such a logger adds alone, every pair of them, and all of them at once ('logger_as_delivered').
 name: stress_campaign
 runs:
   scenarios: [giant_slalom, slalom]
   seeds: [1]
   simulation:
     imu_saturation: false           # the clean baseline has an unlimited range (the slalom exceeds ±300 °/s)
+  variants:
+    - name: consumer_moving
+      simulation: {imu_profile: consumer_mems, start_in_motion: true, final_stop: false}
 faults:
   # starts and biases
   - name: start_in_motion
@@ -22,12 +28,14 @@ faults:
   # clocks and lost samples
   - name: imu_time_offset_20ms
     simulation: {imu_time_offset_s: 0.02}
+    variants: [base, consumer_moving]
   - name: mag_time_offset_50ms
     simulation: {mag_time_offset_s: 0.05}
     magnetometer: [true]
   - name: imu_gap_0.3s
     simulation: {imu_gaps: [{start_s: 20.0, duration_s: 0.3}]}
     max_ratio: 2.0
+    variants: [base, consumer_moving]
   - name: imu_gap_0.5s
     simulation: {imu_gaps: [{start_s: 20.0, duration_s: 0.5}]}
     max_ratio: 2.0                  # issue 10: a 0.5 s gap costs at most 2x the maximum error
@@ -66,6 +74,21 @@ faults:
   - name: mag_anomalies_6x6uT
     simulation: {mag_overrides: {disturbance_count: 6, disturbance_amplitude_uT: 6.0}}
     magnetometer: [true]
+    variants: [base, consumer_moving]
+  # what a consumer logger delivers (issue 19): the burst north, two gross fixes
+  - name: gnss_multipath_8m_8fixes_north
+    simulation: {gnss_multipath_bursts: [{start_s: 20.0, fixes: 8, offset_m: 8.0, azimuth_deg: 0.0}]}
+    variants: [consumer_moving]
+  - name: gnss_gross_2fixes
+    simulation: {gnss_gross_fixes: [{at_s: 30.0, offset_m: 1.0e3}, {at_s: 35.0, offset_m: 1.0e5}]}
+    variants: [consumer_moving]
+  - name: logger_as_delivered       # all of them at once, on a record that starts in motion
+    combine: [imu_time_offset_20ms, imu_gap_0.3s, gnss_multipath_8m_8fixes_north, gnss_gross_2fixes,
+              mag_anomalies_6x6uT]
+    variants: [consumer_moving]
+pairs:                              # every pair of them, on the consumer records that start in motion
+  faults: [imu_time_offset_20ms, imu_gap_0.3s, gnss_multipath_8m_8fixes_north, gnss_gross_2fixes, mag_anomalies_6x6uT]
+  variants: [consumer_moving]
 outages:
   durations_s: [0.0]
 magnetometer: [false, true]

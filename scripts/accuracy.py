@@ -7,7 +7,7 @@
     python scripts/accuracy.py --time-offset-ms 20 --mag-offset-ms 15    # a logger's clock offsets, estimated
     python scripts/accuracy.py --field-off 0.5 0 0.5                      # the true field off WMM (dec °, inc °, µT)
 
-Every solver gets the same problem (shared models, static phases, alignment: skinav_graph.problem). Scored
+Every solver gets the same problem (shared models, static phases, alignment: skinav_graph.problem.problem). Scored
 over the motion part against the simulator's truth (E, N, h m; vE, vN, vD m/s; roll, pitch, heading deg). Per
 scenario and solver: pooled RMS, maximum, RMS(error/σ), mean NEES with the 95 % bounds for that many runs
 (skinav_graph.evaluate.consistency), the maximum inside the outage, and the RMS ratio of every solver to the
@@ -24,13 +24,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from skinav_graph.data import OutageWindow, apply_outages  # noqa: E402
+from skinav_graph.data.samples import OutageWindow, apply_outages  # noqa: E402
 from skinav_graph.evaluate import ERROR_KEYS, evaluate, pool  # noqa: E402
-from skinav_graph.models import ModelSettings  # noqa: E402
-from skinav_graph.problem import prepare_problem  # noqa: E402
-from skinav_graph.settings import from_mapping  # noqa: E402
+from skinav_graph.problem.settings import ModelSettings  # noqa: E402
+from skinav_graph.problem.problem import prepare_problem  # noqa: E402
+from skinav_graph.core.settings import from_mapping  # noqa: E402
 from skinav_graph.sim import SimulationSettings, simulate  # noqa: E402
-from skinav_graph.solvers import settings_class, solver_function  # noqa: E402
+from skinav_graph.solvers.registry import settings_class, solver_function  # noqa: E402
 
 
 def overrides(items: list[str]) -> dict:
@@ -56,8 +56,8 @@ def clock_offsets(run, imu_gnss_s: float, mag_imu_s: float):
 def field_off_wmm(run, dec_deg: float, inc_deg: float, mag_uT: float):
     """The run with its magnetometer seeing the WMM field turned by these declination and inclination changes and
     scaled by the magnitude change: R_nbᵀ δh added to every calibrated sample (reference attitude)."""
-    from skinav_graph.data import MagSamples
-    from skinav_graph.rotations import exp_so3
+    from skinav_graph.data.samples import MagSamples
+    from skinav_graph.nav.rotations import exp_so3
     h = np.asarray(run.metadata["reference_field_n_uT"], float)
     g = exp_so3(np.array([0.0, 0.0, np.radians(dec_deg)])) @ h
     axis = np.cross(g, [0.0, 0.0, 1.0])

@@ -1,7 +1,7 @@
 """Benchmark of the EKF + RTS smoother on a simulated ~4-minute giant-slalom run.
 
 Prints wall time and CPU time per stage, the real-time factor and the peak memory (tracemalloc, Python
-allocations incl. numpy buffers) of ``skinav_graph.ekf.solve``. Usage:
+allocations incl. numpy buffers) of ``skinav_graph.solvers.ekf.solve``. Usage:
 
     /work/main/.venv/bin/python scripts/bench_ekf.py [--seed 1] [--repeat 3] [--no-mag]
 """
@@ -16,8 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from skinav_graph.ekf import EkfSettings, solve  # noqa: E402
-from skinav_graph.problem import prepare_problem  # noqa: E402
+from skinav_graph.solvers.ekf import EkfSettings, solve  # noqa: E402
+from skinav_graph.problem.problem import prepare_problem  # noqa: E402
 from skinav_graph.sim import SimulationSettings, simulate  # noqa: E402
 
 

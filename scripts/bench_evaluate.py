@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-from skinav_graph.data import Gates, OutageWindow, Trajectory
+from skinav_graph.data.samples import Gates, OutageWindow, Trajectory
 from skinav_graph.evaluate import course_kinematics, evaluate, evaluate_points, gate_splits
-from skinav_graph.rotations import R_from_euler, exp_so3, quat_wxyz_from_R
+from skinav_graph.nav.rotations import R_from_euler, exp_so3, quat_wxyz_from_R
 
 
 def _truth(t):

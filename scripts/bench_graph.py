@@ -23,13 +23,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from skinav_graph.data import ImuSamples, Run, Trajectory  # noqa: E402
-from skinav_graph.earth import LocalFrame, reference_field_n_uT  # noqa: E402
-from skinav_graph.graph import GraphSettings  # noqa: E402
-from skinav_graph.problem import prepare_problem  # noqa: E402
-from skinav_graph.solvers import solver_function  # noqa: E402
-from skinav_graph.rotations import attitude_error_n, quat_wxyz_from_R  # noqa: E402
-from skinav_graph.sensors import GNSS_PROFILES, IMU_PROFILES, MAG_PROFILES, gnss_model, imu_model, mag_model  # noqa: E402
+from skinav_graph.data.samples import ImuSamples, Run, Trajectory  # noqa: E402
+from skinav_graph.nav.earth import LocalFrame, reference_field_n_uT  # noqa: E402
+from skinav_graph.solvers.graph import GraphSettings  # noqa: E402
+from skinav_graph.problem.problem import prepare_problem  # noqa: E402
+from skinav_graph.solvers.registry import solver_function  # noqa: E402
+from skinav_graph.nav.rotations import attitude_error_n, quat_wxyz_from_R  # noqa: E402
+from skinav_graph.sensors.profiles import GNSS_PROFILES, IMU_PROFILES, MAG_PROFILES, gnss_model, imu_model, mag_model  # noqa: E402
 from skinav_graph.sim import SimulationSettings, simulate  # noqa: E402
 from skinav_graph.sim.course import design_course, smooth_step  # noqa: E402
 from skinav_graph.sim.gnss import synthesize_gnss  # noqa: E402

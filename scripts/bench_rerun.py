@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from skinav_graph import sensors
-from skinav_graph.data import Gates, GnssFixes, ImuSamples, OutageWindow, Run, Trajectory, apply_outages
-from skinav_graph.earth import LocalFrame
-from skinav_graph.rotations import R_from_euler, quat_wxyz_from_R
-from skinav_graph.solution import Innovations, SolverOutput
+from skinav_graph.sensors import profiles as sensors
+from skinav_graph.data.samples import Gates, GnssFixes, ImuSamples, OutageWindow, Run, Trajectory, apply_outages
+from skinav_graph.nav.earth import LocalFrame
+from skinav_graph.nav.rotations import R_from_euler, quat_wxyz_from_R
+from skinav_graph.data.solution import Innovations, SolverOutput
 
 
 def slalom_reference(duration_s: float, rate_hz: float = 100.0) -> Trajectory:

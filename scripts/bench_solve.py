@@ -5,6 +5,8 @@
     python scripts/bench_solve.py --run D/run/run.yaml    # a run folder made before (demo --out D)
     python scripts/bench_solve.py --no-bytecode-cache     # compile the package's sources in every process
 
+    python scripts/bench_solve.py --coupling              # loose vs tight (raw GNSS) solves, in this process
+
 The demo run is made once (``python -m skinav_graph demo --out TMP --solver graph_batch``) unless ``--run``
 names one. Each case runs once to warm the page and bytecode caches, then ``--runs`` times, each into a fresh
 output folder: ``python -m skinav_graph solve RUN.yaml --out X --solver NAME --no-report --quiet``. Printed:
@@ -16,6 +18,14 @@ after); the CPU time does not, and is the figure to compare between commits. A n
 caches compiled bytecode (pip writes it on install; Python writes ``__pycache__`` on first import): the
 children here run with a bytecode cache in a temporary folder (``PYTHONPYCACHEPREFIX``), whatever
 ``PYTHONDONTWRITEBYTECODE`` says; ``--no-bytecode-cache`` shows the cost of compiling the package every time.
+
+``--coupling`` times loosely and tightly coupled solves of the same demo-length run in this process: the demo's
+scenario and seed simulated with raw GNSS (``raw_gnss: {}``), each solver (default graph_batch, graph_isam2,
+ekf_rts) on the receiver's fixes and on the satellites' pseudoranges and range rates (``model.gnss.coupling:
+tight``; the fixes then serve the alignment only), the CPU time of ``run_solver`` (``time.process_time``: every
+thread of the process) and the wall time, median of ``--runs`` after one warm-up each, and the ratio against the
+issue's target (tight at most 2× loose). The problems are prepared once each (tight: the raw model with its
+single-point clock), their time printed apart.
 """
 from __future__ import annotations
 
@@ -32,6 +42,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 TARGETS_S = {"graph_batch": 0.75, "ekf_rts": 1.0}
+TIGHT_OVER_LOOSE = 2.0
 
 
 def child_env(pycache: Path | None) -> dict:
@@ -67,7 +78,11 @@ def main(argv=None) -> int:
     p.add_argument("--runs", type=int, default=5, help="timed processes per case (default 5)")
     p.add_argument("--report", action="store_true", help="also time graph_batch with the report")
     p.add_argument("--no-bytecode-cache", action="store_true", help="compile the package in every process")
+    p.add_argument("--coupling", action="store_true", help="loose vs tight solves of the demo-length run with raw "
+                                                            "GNSS, in this process")
     args = p.parse_args(argv)
+    if args.coupling:
+        return coupling(args.solver or ["graph_batch", "graph_isam2", "ekf_rts"], args.runs)
     solvers = args.solver or ["graph_batch", "ekf_rts"]
     py = sys.executable
     with tempfile.TemporaryDirectory(prefix="bench_solve_") as tmp:
@@ -106,6 +121,45 @@ def main(argv=None) -> int:
         print(f"load average after:  {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
         print("CPU s = user + system time of the child process (all its threads): the stable figure on a shared "
               "machine; wall s depends on the load.")
+    return 0
+
+
+def coupling(solvers: list[str], runs: int) -> int:
+    """Loose vs tight solves of the demo's run with raw GNSS (module docstring)."""
+    sys.path.insert(0, str(ROOT))
+    from skinav_graph.cli import DEMO_SCENARIO, DEMO_SEED
+    from skinav_graph.core.settings import from_mapping
+    from skinav_graph.problem.problem import prepare_problem
+    from skinav_graph.problem.settings import ModelSettings
+    from skinav_graph.sim import SimulationSettings, simulate
+    from skinav_graph.solvers.registry import run_solver
+
+    run = simulate(DEMO_SCENARIO, seed=DEMO_SEED, settings=from_mapping(SimulationSettings, {"raw_gnss": {}}))
+    print(f"{run.name}: {run.imu.t_s[-1] - run.imu.t_s[0]:.0f} s, {len(run.gnss)} fixes, {len(run.gnss_raw)} raw "
+          f"measurements; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} cores; "
+          f"median of {runs} after one warm-up")
+    problems = {}
+    for c in ("loose", "tight"):
+        t0 = time.process_time()
+        problems[c] = prepare_problem(run, from_mapping(ModelSettings, {"gnss": {"coupling": c}}))
+        print(f"prepare {c}: {time.process_time() - t0:.2f} s CPU"
+              + (f" ({len(problems[c].raw)} raw epochs)" if problems[c].raw is not None else ""))
+    print(f"{'solver':14s} {'loose CPU s':>11s} {'tight CPU s':>11s} {'ratio':>6s} {'loose wall':>10s} "
+          f"{'tight wall':>10s} {'target':>7s}")
+    for name in solvers:
+        cpu, wall = {}, {}
+        for c, problem in problems.items():
+            cs, ws = [], []
+            for i in range(runs + 1):
+                w0, c0 = time.perf_counter(), time.process_time()
+                run_solver(name, problem)
+                if i:
+                    cs.append(time.process_time() - c0)
+                    ws.append(time.perf_counter() - w0)
+            cpu[c], wall[c] = statistics.median(cs), statistics.median(ws)
+        ratio = cpu["tight"] / cpu["loose"]
+        print(f"{name:14s} {cpu['loose']:11.3f} {cpu['tight']:11.3f} {ratio:6.2f} {wall['loose']:10.3f} "
+              f"{wall['tight']:10.3f} {'≤ %.1f' % TIGHT_OVER_LOOSE:>7s}" + ("" if ratio <= TIGHT_OVER_LOOSE else "  OVER"))
     return 0
 
 

@@ -2,7 +2,7 @@
 
     python scripts/day_gpx_labels.py [FILE.gpx]      # default: ../shared/data/ski_day_gpx/A50_...gpx
 
-Reads the GPX with skinav_graph.io.gpx, segments the track with skinav_graph.day.segments (default settings,
+Reads the GPX with skinav_graph.io.gpx, segments the track with skinav_graph.app.day.segments (default settings,
 the receiver's speed), and prints: counts per label, every app descent with the detected descent that overlaps
 it most (start and end differences, detected minus app), every disagreement (app descents without a detected
 run, detected runs without an app descent), and the same for lift rides.
@@ -17,8 +17,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from skinav_graph.day.segments import DESCENT, LIFT, SegmentSettings, segment_track, track_rates  # noqa: E402
-from skinav_graph.earth import LocalFrame  # noqa: E402
+from skinav_graph.app.day.segments import DESCENT, LIFT, SegmentSettings, segment_track, track_rates  # noqa: E402
+from skinav_graph.nav.earth import LocalFrame  # noqa: E402
 from skinav_graph.io.gpx import read_gpx  # noqa: E402
 from skinav_graph.io.timesys import iso_utc_from_gpst_unix  # noqa: E402
 

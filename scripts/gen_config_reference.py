@@ -1,30 +1,35 @@
-"""Regenerate the configuration reference in README.md from the settings declarations.
+"""Regenerate the configuration reference of the docs site (docs/reference/configuration.md) from the settings
+declarations.
 
-    python scripts/gen_config_reference.py          # rewrite README.md in place
-    python scripts/gen_config_reference.py --check  # exit 1 if README.md is out of date (used by the tests)
+    python scripts/gen_config_reference.py          # rewrite docs/reference/configuration.md
+    python scripts/gen_config_reference.py --check  # exit 1 if it is out of date (used by the tests)
 """
 from __future__ import annotations
 
-import re
+import importlib
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-START, END = "<!-- config-reference:start -->", "<!-- config-reference:end -->"
+PAGE = ROOT / "docs" / "reference" / "configuration.md"
+HEADER = """# Configuration reference
+
+Generated from the settings declarations (`python scripts/gen_config_reference.py`; a test keeps it in sync): every
+key of every file the program reads, with its default, unit and meaning. Sections are in **bold**; unknown keys are
+refused with the closest valid key named.
+"""
 
 
 def sections():
-    from skinav_graph.config import RunConfig
-    out = [("run.yaml", "", RunConfig)]
-    try:
-        from skinav_graph.sim import SimulationSettings
-        out.append(("simulate --settings FILE", "", SimulationSettings))
-    except ImportError:
-        pass
-    for title, prefix, module, cls in (("solve.ekf", "solve.ekf", "skinav_graph.ekf.settings", "EkfSettings"),
-                                       ("solve.graph", "solve.graph", "skinav_graph.graph.settings", "GraphSettings"),
+    """(title, key prefix, settings class) of every file or section the program reads. A class that moved fails here
+    (ImportError, AttributeError) instead of dropping its table from the reference."""
+    out = []
+    for title, prefix, module, cls in (("run.yaml", "", "skinav_graph.app.config", "RunConfig"),
+                                       ("simulate --settings FILE", "", "skinav_graph.sim", "SimulationSettings"),
+                                       ("solve.ekf", "solve.ekf", "skinav_graph.solvers.ekf.settings", "EkfSettings"),
+                                       ("solve.graph", "solve.graph", "skinav_graph.solvers.graph.settings", "GraphSettings"),
                                        ("inputs.imu.mapping (format csv)", "mapping",
                                         "skinav_graph.io.csv_imu", "CsvImuMapping"),
                                        ("inputs.mag.mapping (format csv)", "mapping",
@@ -39,23 +44,21 @@ def sections():
                                         "skinav_graph.io.nmea", "NmeaOptions"),
                                        ("inputs.gnss.options (format ubx)", "options",
                                         "skinav_graph.io.ubx", "UbxOptions"),
-                                       ("campaign.yaml", "", "skinav_graph.campaign", "CampaignConfig"),
-                                       ("day.yaml", "", "skinav_graph.day.config", "DayConfig"),
+                                       ("inputs.gnss.options (formats ubx_raw, rinex)", "options",
+                                        "skinav_graph.io.raw_gnss_options", "RawGnssOptions"),
+                                       ("campaign.yaml", "", "skinav_graph.app.campaign", "CampaignConfig"),
+                                       ("day.yaml", "", "skinav_graph.app.day.config", "DayConfig"),
                                        ("simulate-day --settings FILE", "", "skinav_graph.sim.day",
                                         "DaySimulationSettings")):
-        try:
-            import importlib
-            out.append((title, prefix, getattr(importlib.import_module(module), cls)))
-        except (ImportError, AttributeError):
-            pass
+        out.append((title, prefix, getattr(importlib.import_module(module), cls)))
     return out
 
 
 def render() -> str:
-    from skinav_graph.settings import describe
+    from skinav_graph.core.settings import describe
     parts = []
     for title, prefix, cls in sections():
-        parts.append(f"#### `{title}`\n\n| key | default | unit | meaning |\n|---|---|---|---|")
+        parts.append(f"## `{title}`\n\n| key | default | unit | meaning |\n|---|---|---|---|")
         for key, default, unit, doc in describe(cls, prefix):
             if default in ("section", "list"):
                 parts.append(f"| **`{key}`** | *{default}* | | {doc} |")
@@ -66,16 +69,14 @@ def render() -> str:
 
 
 def main() -> int:
-    readme = ROOT / "README.md"
-    text = readme.read_text(encoding="utf-8")
-    new_block = f"{START}\n{render()}\n{END}"
-    new = re.sub(re.escape(START) + r".*?" + re.escape(END), lambda m: new_block, text, flags=re.S)
+    new = f"{HEADER}\n{render()}".rstrip() + "\n"
+    old = PAGE.read_text(encoding="utf-8") if PAGE.exists() else ""
     if "--check" in sys.argv:
-        if new != text:
-            print("README.md configuration reference is out of date: run python scripts/gen_config_reference.py")
+        if new != old:
+            print(f"{PAGE.relative_to(ROOT)} is out of date: run python scripts/gen_config_reference.py")
             return 1
         return 0
-    readme.write_text(new, encoding="utf-8")
+    PAGE.write_text(new, encoding="utf-8")
     return 0
 
 

@@ -26,13 +26,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from skinav_graph.data import ImuSamples  # noqa: E402
+from skinav_graph.data.samples import ImuSamples  # noqa: E402
 from skinav_graph.evaluate import ERROR_KEYS, evaluate  # noqa: E402
-from skinav_graph.models import ModelSettings  # noqa: E402
+from skinav_graph.problem.settings import ModelSettings  # noqa: E402
 from skinav_graph.models.imu import ImuGapSettings, ImuModelSettings, ImuSaturationSettings  # noqa: E402
-from skinav_graph.problem import prepare_problem  # noqa: E402
+from skinav_graph.problem.problem import prepare_problem  # noqa: E402
 from skinav_graph.sim import SimulationSettings, simulate  # noqa: E402
-from skinav_graph.solvers import settings_class, solver_function  # noqa: E402
+from skinav_graph.solvers.registry import settings_class, solver_function  # noqa: E402
 
 SHORT = SimulationSettings(static_duration_s=60.0, end_static_s=3.0)
 WINDOW_S = 5.0
@@ -136,9 +136,9 @@ def main() -> None:
         for (label, n), rows in results.items():
             report(f"{label}, {n} ({len(rows)} runs)", [r for r, _ in rows], [c for _, c in rows])
     for item in a.run_folder:
-        from skinav_graph.config import load_config
-        from skinav_graph.io.loader import load_run
-        from skinav_graph.pipeline import prepare
+        from skinav_graph.app.config import load_config
+        from skinav_graph.app.loader import load_run
+        from skinav_graph.app.pipeline import prepare
         path, _, clean_path = item.partition(",")
 
         def problem_of(p: str, model: ModelSettings | None):

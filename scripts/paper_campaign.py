@@ -19,8 +19,8 @@ CAMPAIGNS = {"outages": ROOT / "configs" / "paper_outages.yaml", "rms": ROOT / "
 
 
 def main(argv=None) -> int:
-    from skinav_graph.campaign import run_campaign
-    from skinav_graph.errors import SkinavError
+    from skinav_graph.app.campaign import run_campaign
+    from skinav_graph.core.errors import SkinavError
     from skinav_graph.report.tables import tables_markdown
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

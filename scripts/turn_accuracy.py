@@ -30,10 +30,10 @@ def main(argv=None) -> int:
     p.add_argument("--draws", type=int, default=None, help="sigma draws (default: the settings')")
     args = p.parse_args(argv)
 
-    from skinav_graph.config import config_from_dict
+    from skinav_graph.app.config import config_from_dict
     from skinav_graph.evaluate.turns import QUANTITIES, TurnSettings, analyse_course, phase_errors
-    from skinav_graph.io.loader import run_config_mapping
-    from skinav_graph.pipeline import prepare, run_solvers, solver_settings
+    from skinav_graph.app.loader import run_config_mapping
+    from skinav_graph.app.pipeline import prepare, run_solvers, solver_settings
     from skinav_graph.sim import simulate
 
     settings = TurnSettings() if args.draws is None else TurnSettings(sigma_draws=args.draws)

@@ -1,10 +1,11 @@
 """skinav_graph — GPS/MEMS-IMU/magnetometer trajectory smoothing for ski racing.
 
 A factor-graph smoother (GTSAM: batch Levenberg–Marquardt, iSAM2, fixed-lag) and a classic error-state EKF
-with a Rauch–Tung–Striebel smoother solve the same :class:`~skinav_graph.data.Run` into the same
-:class:`~skinav_graph.data.Trajectory`, which one evaluation scores against a reference.
+with a Rauch–Tung–Striebel smoother solve the same :class:`~skinav_graph.data.samples.Run` into the same
+:class:`~skinav_graph.data.samples.Trajectory`, which one evaluation scores against a reference.
 
-Glossary of frames and names
+Glossary of frames and names::
+
     n        navigation frame: north-east-down tangent plane at the run origin (Earth-fixed)
     l        local-level NED frame at the current position (used inside the strapdown only)
     b        body frame: IMU axes after the mounting rotation, forward-right-down

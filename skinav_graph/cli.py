@@ -11,7 +11,8 @@ import time
 from pathlib import Path
 
 from . import __version__
-from .errors import SkinavError
+from .core.errors import SkinavError
+from .viz.view import view
 
 DEMO_SCENARIO, DEMO_SEED = "giant_slalom", 1
 DEMO_SOLVERS = ("graph_batch", "ekf_rts")
@@ -48,8 +49,11 @@ def _log(quiet: bool, msg: str) -> None:
 
 
 def cmd_simulate(args) -> int:
-    from .io.loader import write_run_folder
+    # lazy import: +224 ms of import time, paid only when this runs
+    from .app.loader import write_run_folder
+    # lazy import: +12 ms of import time, paid only when this runs
     from .io.outdir import check_output_dir
+    # lazy import: +1.3 s of import time, paid only when this runs
     from .sim import simulate
     check_output_dir(args.out, inputs=[args.settings] if args.settings else [], command="simulate")
     settings = _simulation_settings(args)
@@ -67,8 +71,11 @@ def cmd_simulate(args) -> int:
 
 
 def _simulation_settings(args):
-    from .config import yaml_mapping
-    from .settings import from_mapping
+    # lazy import: +260 ms of import time, paid only when this runs
+    from .app.config import yaml_mapping
+    # lazy import: +12 ms of import time, paid only when this runs
+    from .core.settings import from_mapping
+    # lazy import: +2.5 s of import time, paid only when this runs
     from .sim import SimulationSettings
     data = {}
     if args.settings:
@@ -80,7 +87,8 @@ def _simulation_settings(args):
 
 def _solve(config, args, *, solvers, out_dir, report=None) -> int:
     """Solve with progress bars, print the metrics table and the output folder (solve and demo)."""
-    from .pipeline import solve_config
+    # lazy import: +273 ms of import time, paid only when this runs
+    from .app.pipeline import solve_config
     bars = _Bars(not args.quiet)
     t0 = time.perf_counter()
     try:
@@ -93,15 +101,27 @@ def _solve(config, args, *, solvers, out_dir, report=None) -> int:
                      f"-> {res.out_dir}")
     for line in _screening_lines(res.problem):
         _log(args.quiet, f"warning: {line}")
+    clock = res.run.metadata.get("clock_alignment")
+    if clock:
+        # lazy import: the clock alignment's record, only for runs it aligned
+        from .problem.clock_alignment import ClockAlignment
+        a = ClockAlignment.from_dict(clock)
+        _log(args.quiet, f"clocks aligned by the motion: {a.describe()}" + ("; the offsets below are what remained"
+                                                                             if a.applied else ""))
     for name, out in res.outputs.items():
         line = out.stats.calibration.describe()
         if line:
             _log(args.quiet, f"{name}: {line}")
+        use = out.satellite_use()       # tightly coupled: satellites, rejections and the receiver clock, one line
+        if use is not None or out.clock is not None:
+            _log(args.quiet, f"{name}: " + "; ".join(([f"raw GNSS {use.describe()}"] if use is not None else [])
+                                                     + ([out.clock.describe(biases=False)] if out.clock is not None
+                                                        else [])))
     if res.metrics and not args.quiet:
         print(_metrics_table(res.metrics), file=sys.stderr)
     elif res.metrics_note:
         _log(args.quiet, f"not scored: {res.metrics_note}")
-    failed = _print_quality(res.outputs, args.quiet)
+    failed = _print_quality(res.outputs, args.quiet, res.failures)
     print(res.out_dir)
     return EXIT_QUALITY_FAILED if failed else 0
 
@@ -109,17 +129,20 @@ def _solve(config, args, *, solvers, out_dir, report=None) -> int:
 EXIT_QUALITY_FAILED = 3
 
 
-def _print_quality(outputs, quiet: bool) -> bool:
-    """One line per solver with its verdict; a failed one is printed even with --quiet, framed so that it cannot
-    be missed. Returns whether any failed."""
-    failed = False
+def _print_quality(outputs, quiet: bool, failures: dict | None = None) -> bool:
+    """One line per solver with its verdict; a failed one (or one that stopped without a solution, ``failures``)
+    is printed even with --quiet, framed so that it cannot be missed. Returns whether any failed."""
+    bar = "!" * 78
+    for name, reason in (failures or {}).items():
+        print(f"{bar}\nSOLVER FAILED: {name} produced no solution: {reason}\nThe other solvers' outputs are written "
+              f"(exit status {EXIT_QUALITY_FAILED}).\n{bar}", file=sys.stderr)
+    failed = bool(failures)
     for name, out in outputs.items():
         q = out.quality
         if q is None:
             continue
         if q.failed:
             failed = True
-            bar = "!" * 78
             print(f"{bar}\nQUALITY CHECK FAILED for {name}: {q.line()}\nThe outputs are written for inspection, "
                   f"but this solution is not to be trusted (exit status {EXIT_QUALITY_FAILED}).\n{bar}",
                   file=sys.stderr)
@@ -155,6 +178,24 @@ _UNITS = {"e": "m", "n": "m", "h": "m", "horizontal": "m", "3d": "m", "ve": "m/s
           "roll": "deg", "pitch": "deg", "heading": "deg"}
 
 
+def _consistency_line(m: dict, keys: list[str]) -> str:
+    """RMS(error/σ) under the table's columns (1 when the σ are honest) and the mean NEES against its 95 % bounds;
+    '' for a solution without covariance."""
+    z = m.get("norm_rms") or {}
+    nees = m.get("nees") or {}
+    finite = lambda v: isinstance(v, (int, float)) and v == v
+    if not any(finite(z.get(k)) for k in keys) and not finite(nees.get("mean")):
+        return ""
+    cols = " ".join(f"{z[k]:10.2f}" if finite(z.get(k)) else " " * 10 for k in keys)
+    out = f"  {'  RMS(e/σ)':26s}{cols}"
+    if finite(nees.get("mean")):
+        lo, hi = nees["bounds_95"]
+        verdict = ("within" if lo <= nees["mean"] <= hi else "above: σ too small" if nees["mean"] > hi
+                   else "below: σ too large")
+        out += f"   NEES {nees['mean']:.2f}, dof {nees['dof']}, 95 % {lo:.1f}–{hi:.1f}: {verdict}"
+    return out
+
+
 def _metrics_table(metrics: dict) -> str:
     keys = [k for k in _UNITS if k in next(iter(metrics.values()))["rms"]]
     first = next(iter(metrics.values()))
@@ -167,13 +208,19 @@ def _metrics_table(metrics: dict) -> str:
             lines.append(f"  {'  max inside outages':26s}" + " ".join(f"{m['outage_max'][k]:10.3f}" for k in keys))
         if "imu_gap_max" in m:
             lines.append(f"  {'  max inside IMU gaps':26s}" + " ".join(f"{m['imu_gap_max'][k]:10.3f}" for k in keys))
+        line = _consistency_line(m, keys)
+        if line:
+            lines.append(line)
     return "\n".join(lines)
 
 
 def cmd_demo(args) -> int:
     """Simulate the embedded demo (a giant-slalom run) and solve it: the README's first command."""
-    from .io.loader import write_run_folder
+    # lazy import: +224 ms of import time, paid only when this runs
+    from .app.loader import write_run_folder
+    # lazy import: +12 ms of import time, paid only when this runs
     from .io.outdir import check_output_dir, make_output_root
+    # lazy import: +1.3 s of import time, paid only when this runs
     from .sim import SimulationSettings, simulate
     out = check_output_dir(args.out, command="demo")
     for sub in ("run", "solution"):
@@ -189,7 +236,9 @@ def cmd_demo(args) -> int:
 
 
 def cmd_campaign(args) -> int:
-    from .campaign import run_campaign
+    # lazy import: +308 ms of import time, paid only when this runs
+    from .app.campaign import run_campaign
+    # lazy import: +182 ms of import time, paid only when this runs
     from .report.tables import tables_markdown
     bars = _Bars(not args.quiet)
     try:
@@ -204,7 +253,8 @@ def cmd_campaign(args) -> int:
 
 
 def cmd_day(args) -> int:
-    from .day.run import run_day
+    # lazy import: +301 ms of import time, paid only when this runs
+    from .app.day.run import run_day
     bars = _Bars(not args.quiet)
     try:
         res = run_day(args.config, out_dir=args.out, scheduler=args.scheduler, workers=args.workers, progress=bars)
@@ -226,7 +276,8 @@ def cmd_day(args) -> int:
 
 def cmd_compare(args) -> int:
     """Compare solved runs of one course (the first folder is the baseline)."""
-    from .compare import compare_folders
+    # lazy import: +219 ms of import time, paid only when this runs
+    from .app.compare import compare_folders
     t0 = time.perf_counter()
     res = compare_folders(args.folders, Path(args.out))
     for c in res.comparisons:
@@ -238,10 +289,15 @@ def cmd_compare(args) -> int:
 
 
 def cmd_simulate_day(args) -> int:
-    from .config import yaml_mapping
-    from .day.recording import write_simulated_day
+    # lazy import: +260 ms of import time, paid only when this runs
+    from .app.config import yaml_mapping
+    # lazy import: +1.1 s of import time, paid only when this runs
+    from .app.day.recording import write_simulated_day
+    # lazy import: +12 ms of import time, paid only when this runs
     from .io.outdir import check_output_dir
-    from .settings import from_mapping
+    # lazy import: +12 ms of import time, paid only when this runs
+    from .core.settings import from_mapping
+    # lazy import: +1.1 s of import time, paid only when this runs
     from .sim.day import DaySimulationSettings, simulate_day
     check_output_dir(args.out, inputs=[args.settings] if args.settings else [], command="simulate-day")
     data = yaml_mapping(Path(args.settings), "the day simulation settings") if args.settings else {}
@@ -267,14 +323,16 @@ def cmd_simulate_day(args) -> int:
 
 
 def cmd_view(args) -> int:
-    from .viz.view import view
     return view(Path(args.target))
 
 
 def cmd_info(args) -> int:
     """Load a run.yaml and its files, check them and print what is there."""
-    from .config import load_config
-    from .io.loader import load_run
+    # lazy import: +260 ms of import time, paid only when this runs
+    from .app.config import load_config
+    # lazy import: +224 ms of import time, paid only when this runs
+    from .app.loader import load_run
+    # lazy import: +183 ms of import time, paid only when this runs
     from .models.imu import run_saturation
     cfg = load_config(args.config)
     run = load_run(cfg, args.config)
@@ -287,6 +345,15 @@ def cmd_info(args) -> int:
           f"solvers {', '.join(cfg.solve.solvers)}")
     for line in _timing_lines(run):
         print(line)
+    if cfg.inputs.gnss.format in ("ubx_raw", "rinex"):
+        print(f"GNSS fixes: the single-point solution of the raw measurements (format {cfg.inputs.gnss.format})")
+    if run.gnss_raw is not None:
+        # lazy import: +10 ms of import time (pyrtklib5 is loaded already), paid only for raw GNSS
+        from .app.loader import load_raw_gnss
+        # lazy import: +1 ms of import time, paid only for raw GNSS
+        from .io.raw_gnss import describe
+        for line in describe(load_raw_gnss(cfg, args.config)):
+            print(line)
     return 0
 
 
@@ -298,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     s = sub.add_parser("simulate", help="simulate a ski run and write a native run folder")
-    s.add_argument("--scenario", required=True, help="giant_slalom, downhill or slalom")
+    s.add_argument("--scenario", required=True, help="giant_slalom, downhill, slalom or car")
     s.add_argument("--seed", type=int, default=1, help="random seed (the same seed gives the same files)")
     s.add_argument("--out", required=True, help="run folder to write (its run.yaml is what solve takes)")
     s.add_argument("--settings", help="YAML file of simulation settings (origin, date, profiles, ...)")

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..data import Trajectory
-from ..errors import DataError
-from ..rotations import R_from_quat_wxyz, exp_so3, log_so3, quat_wxyz_from_R
+from ..data.samples import Trajectory
+from ..core.errors import DataError
+from ..nav.rotations import exp_so3, log_so3, slerp_attitude
 
 INTERPOLATION_METHODS = ("linear", "cubic")
 _TIME_TOL_S = 1e-9
@@ -26,18 +26,6 @@ def _interp_linear(t_src: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.n
     for j in range(flat.shape[1]):
         out[:, j] = np.interp(t, t_src, flat[:, j])
     return out.reshape((len(t),) + values.shape[1:])
-
-
-def slerp_attitude(t_src: np.ndarray, quat_wxyz: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Attitude quaternions (wxyz) at times ``t`` inside [t_src[0], t_src[-1]] by SLERP: R_i Exp(α Log(R_iᵀ
-    R_i+1)) on the interval [t_i, t_i+1] holding t (the steps of scipy's ``Slerp``, in numpy)."""
-    t_src, t = np.asarray(t_src, float), np.asarray(t, float)
-    R = R_from_quat_wxyz(quat_wxyz)
-    i = np.maximum(np.searchsorted(t_src, t) - 1, 0)
-    i = np.minimum(i, len(t_src) - 2)
-    alpha = (t - t_src[i]) / (t_src[i + 1] - t_src[i])
-    delta = log_so3(np.swapaxes(R[i], 1, 2) @ R[i + 1])
-    return quat_wxyz_from_R(R[i] @ exp_so3(delta * alpha[:, None]))
 
 
 def interpolate_trajectory(traj: Trajectory, t_s: np.ndarray, *, method: str = "cubic") -> Trajectory:

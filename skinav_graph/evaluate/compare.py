@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data import Gates, Trajectory
-from ..errors import DataError
+from ..data.samples import Gates, Trajectory
+from ..core.errors import DataError
 from .course import gate_splits
 from .metrics import json_float
 from .turns import QUANTITY_KEYS, CourseAnalysis, PhaseTable
@@ -91,7 +91,7 @@ class AlongCourse:
 @dataclass(frozen=True, eq=False)
 class PhaseDifferences:
     """Per matched phase (sector or turn): labels of both runs, Δ = run − baseline per quantity of
-    :data:`~.turns.QUANTITIES` with σ_Δ and significance."""
+    ``QUANTITIES`` with σ_Δ and significance."""
 
     kind: str
     labels: tuple[str, ...]

@@ -13,7 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..chi2 import mean_bounds
+from ..nav.chi2 import mean_bounds
 from .metrics import ERROR_KEYS, NAV_DOF
 from .scoring import Evaluation
 

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data import Gates, Trajectory
-from ..errors import DataError
-from ..signals import moving_mean
+from ..data.samples import Gates, Trajectory
+from ..core.errors import DataError
+from ..nav.signals import moving_mean
 from .metrics import json_float
 
 STANDARD_GRAVITY_MPS2 = 9.80665

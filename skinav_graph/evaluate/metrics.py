@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..chi2 import chi2_bounds
-from ..errors import DataError
-from ..rotations import attitude_error_n, euler_from_R, euler_jacobian_phi_n, wrap_angle
+from ..nav.chi2 import chi2_bounds
+from ..core.errors import DataError
+from ..nav.rotations import attitude_error_n, euler_from_R, euler_jacobian_phi_n, wrap_angle
 
 # The stable keys of metrics.json, in the column order of ErrorSeries.values.
 ERROR_KEYS = ("e", "n", "h", "ve", "vn", "vd", "roll", "pitch", "heading")

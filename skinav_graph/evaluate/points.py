@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data import OutageWindow, Trajectory
-from ..errors import DataError
-from ..rotations import skew
+from ..data.samples import OutageWindow, Run, Trajectory
+from ..core.errors import DataError
+from ..nav.rotations import skew
 from . import align
 from .metrics import by_key, json_float, max_abs, nees, nees_summary, norm_rms, rms
 
@@ -107,3 +107,32 @@ def evaluate_points(solution: Trajectory, ref_t_s, ref_pos_n, *, lever_arm_b_m=N
     metrics["dropped"] = int((~keep).sum())
     metrics["window_s"] = [json_float(tk[0]), json_float(tk[-1])]
     return PointEvaluation(tk, enh, sigma, nees_values, metrics)
+
+
+@dataclass(frozen=True, eq=False)
+class PointReference:
+    """The points a run's positions are scored on when it has no reference trajectory: ``label`` says which
+    (metrics.json ``reference``, the report), ``t_s`` and ``pos_n`` (antenna positions, n frame) the points."""
+
+    label: str
+    t_s: np.ndarray
+    pos_n: np.ndarray
+    withheld: bool            # the run's own GNSS fixes withheld by its outage windows (else a reference file)
+
+
+def point_reference(run: Run, max_quality: int) -> PointReference | None:
+    """The run's position-only reference (``run.reference_points``, every row), else its GNSS fixes withheld by
+    outage windows of quality <= ``max_quality`` (the real-data protocol); None when there is neither."""
+    if run.reference_points is not None:      # scored over the motion part, as a reference trajectory is
+        r = run.reference_points
+        lo = -np.inf if run.motion_start_s is None else run.motion_start_s
+        hi = np.inf if run.motion_end_s is None else run.motion_end_s
+        r = r.select((r.t_s >= lo) & (r.t_s <= hi))
+        return PointReference("reference positions", r.t_s, r.pos_n(run.frame), False) if len(r) else None
+    if run.gnss_withheld is None:
+        return None
+    good = run.gnss_withheld.quality <= max_quality
+    if not good.any():
+        return None
+    ref = run.gnss_withheld.select(good)
+    return PointReference(f"withheld GNSS fixes of quality <= {max_quality}", ref.t_s, ref.pos_n(run.frame), True)

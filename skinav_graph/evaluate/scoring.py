@@ -7,9 +7,9 @@ from typing import Mapping
 
 import numpy as np
 
-from ..data import OutageWindow, Run, Trajectory
-from ..errors import DataError
-from ..rotations import euler_from_R
+from ..data.samples import OutageWindow, Run, Trajectory
+from ..core.errors import DataError
+from ..nav.rotations import euler_from_R
 from . import align
 from .metrics import (ERROR_KEYS, NAV_DOF, ErrorSeries, by_key, error_sigma, error_values, json_float, max_abs,
                       nav_error_state, nees, nees_summary, norm_rms, rms)
@@ -61,7 +61,7 @@ def evaluate(solution: Trajectory, reference: Trajectory, *,
     """Score ``solution`` against ``reference`` (both in the same n frame).
 
     Steps: (1) optionally estimate a constant clock offset from velocities (|offset| ≤ max_time_offset_s,
-    see :func:`align.estimate_time_offset`); (2) interpolate the reference to the solution's times inside the
+    see :func:`.align.estimate_time_offset`); (2) interpolate the reference to the solution's times inside the
     reference span (``interpolation`` "linear" or "cubic", attitude by SLERP); (3) optionally estimate the
     boresight over the motion window and express the solution's attitude for the reference body; (4) error
     series and metrics over the motion window (the whole overlap when None; either end may be None for

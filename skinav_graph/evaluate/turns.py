@@ -16,7 +16,7 @@ Turn cycles (the rule)
     of a cycle is where the 3-D turn radius is below ``straight_radius_m`` (30 m: Falda-Buscaiot et al.,
     Front. Sports Act. Living 2020), the rest is straight.
 
-Quantities per turn and per section between consecutive gates crossed (:data:`QUANTITIES`)
+Quantities per turn and per section between consecutive gates crossed (``QUANTITIES``)
     time, entry / exit / minimum / maximum 3-D speed, minimum 3-D turn radius, peak g-load |a − g|/g0, peak
     lean |angle of a − g from the vertical across the direction of travel|, path length (3-D), time turning
     and straight, change of the specific mechanical energy e = g0·h + |v|²/2 (J/kg, h up) and its rate (W/kg).
@@ -39,12 +39,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data import Gates, Trajectory
-from ..errors import ConfigError, DataError
-from ..settings import setting
-from ..signals import ar1
+from ..data.samples import Gates, Trajectory
+from ..core.errors import ConfigError, DataError
+from ..core.settings import setting
+from ..nav.signals import ar1
 from .course import STANDARD_GRAVITY_MPS2, course_directions_ne, kinematics_arrays, path_distance_m
 from .metrics import json_float
+from .course import gate_splits
 
 # (key, unit, label) of every quantity of a turn or section, in table order
 QUANTITIES: tuple[tuple[str, str, str], ...] = (
@@ -95,7 +96,7 @@ class TurnSettings:
 @dataclass(frozen=True, eq=False)
 class PhaseTable:
     """Turns or sections: one row per phase, ``values[key]`` and ``sigma[key]`` per quantity of
-    :data:`QUANTITIES` (``sigma`` None without a covariance). ``direction`` +1 right, −1 left (turns only);
+    ``QUANTITIES`` (``sigma`` None without a covariance). ``direction`` +1 right, −1 left (turns only);
     ``apex_t_s`` the time of the minimum radius (turns)."""
 
     kind: str
@@ -241,7 +242,7 @@ def _at(y: np.ndarray, idx: np.ndarray) -> np.ndarray:
 
 
 def _window_stats(series: dict[str, np.ndarray], t: np.ndarray, bounds: np.ndarray) -> dict[str, np.ndarray]:
-    """Every quantity of :data:`QUANTITIES` for the consecutive windows between fractional indices
+    """Every quantity of ``QUANTITIES`` for the consecutive windows between fractional indices
     ``bounds`` (K, W + 1); arrays (K, W)."""
     K = bounds.shape[0]
     tt = np.broadcast_to(t, (K, len(t)))
@@ -403,7 +404,6 @@ def analyse_course(traj: Trajectory, gates: Gates | None = None, *, settings: Tu
     run_time[1:] = np.nan                      # a window has no uncertainty to draw
     if gates is not None and len(gates) >= 2:
         if gate_splits_t_s is None:
-            from .course import gate_splits
             gate_splits_t_s = gate_splits(traj, gates).t_s
         tg = np.asarray(gate_splits_t_s, float)
         cross = _gate_crossings(t, pos, gates, tg, course_directions_ne(gates.pos_n), max(int(round(0.5 / dt)), 2))
@@ -453,7 +453,7 @@ def phase_errors(sol: PhaseTable, ref: PhaseTable) -> dict[str, tuple[np.ndarray
 
 def analyse_run(run, traj: Trajectory, settings: TurnSettings | None = None) -> CourseAnalysis:
     """:func:`analyse_course` of ``traj`` over the run's motion window, with the run's gates (``run`` is a
-    :class:`~skinav_graph.data.Run`)."""
+    :class:`~skinav_graph.data.samples.Run`)."""
     gates = run.gates if run.gates is not None and len(run.gates) >= 2 else None
     return analyse_course(traj, gates, settings=settings, window_s=(run.motion_start_s, run.motion_end_s))
 

@@ -8,7 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DataError, InputFileError
+from ..core.errors import DataError, InputFileError
+from ..core.errors import ConfigError
+from ..sensors.imu_timing import stamp_outliers
+from .textfile import without_cut_line
 
 log = logging.getLogger("skinav_graph.io")
 
@@ -21,18 +24,39 @@ class ReadReport:
     records: int = 0                      # records seen (lines, sentences or messages)
     used: int = 0                         # samples / fixes returned
     skipped: dict[str, int] = field(default_factory=dict)
+    ignored: dict[str, int] = field(default_factory=dict)   # records of kinds the reader does not use (no data lost)
+    notes: list[str] = field(default_factory=list)          # what the reader assumed or replaced (e.g. sigmas)
 
     def skip(self, reason: str, n: int = 1) -> None:
         self.skipped[reason] = self.skipped.get(reason, 0) + n
+
+    def ignore(self, kind: str, n: int = 1) -> None:
+        self.ignored[kind] = self.ignored.get(kind, 0) + n
 
     def summary(self) -> str:
         s = f"{self.file}: {self.used} kept of {self.records} records"
         if self.skipped:
             s += "; skipped " + ", ".join(f"{n} {why}" for why, n in sorted(self.skipped.items()))
+        if self.ignored:
+            s += "; ignored " + ", ".join(f"{n} {kind}" for kind, n in sorted(self.ignored.items()))
+        for note in self.notes:
+            s += f"; {note}"
         return s
 
+    def to_dict(self) -> dict:
+        """Plain data for summary.json."""
+        return {"file": self.file, "records": self.records, "used": self.used, "skipped": dict(self.skipped),
+                "ignored": dict(self.ignored), "notes": list(self.notes)}
+
+    def cut_line(self, note: str) -> None:
+        """A last line cut mid-write was dropped (:func:`~skinav_graph.io.textfile.tolerating_cut_line`)."""
+        self.records += 1
+        self.skip("incomplete last line (cut mid-write)")
+        self.notes.append(note)
+
     def log(self) -> None:
-        (log.warning if self.skipped else log.info)(self.summary())
+        """The summary as a warning when data were skipped or replaced (shown to the user), else as info."""
+        (log.warning if self.skipped or self.notes else log.info)(self.summary())
 
 
 def require(module: str, fmt: str):
@@ -41,7 +65,6 @@ def require(module: str, fmt: str):
     try:
         return importlib.import_module(module)
     except ImportError:
-        from ..errors import ConfigError
         raise ConfigError(f"format {fmt} needs the {module} package: pip install 'skinav_graph[readers]'") from None
 
 
@@ -61,9 +84,15 @@ def read_bytes(path: str | Path) -> bytes:
     return data
 
 
-def read_lines(path: str | Path, encoding: str = "utf-8") -> list[str]:
-    """Lines of a text file without line ends (index i is line i + 1)."""
-    data = read_bytes(path)
+def read_lines(path: str | Path, encoding: str = "utf-8", *, drop_cut_line: bool = False) -> list[str]:
+    """Lines of a text file without line ends (index i is line i + 1), without the NUL bytes a file system may
+    leave after the last write when power is lost; with ``drop_cut_line`` without an unterminated last line (see
+    :func:`~skinav_graph.io.textfile.tolerating_cut_line`)."""
+    data = read_bytes(path).rstrip(b"\x00")
+    if not data.strip():
+        raise InputFileError(path, "file is empty")
+    if drop_cut_line:
+        data = without_cut_line(data)
     try:
         text = data.decode(encoding)
     except UnicodeDecodeError as err:
@@ -95,8 +124,7 @@ def parse_int(path, line: int, token: str, what: str) -> int:
 
 
 def check_far_stamps(path, t: np.ndarray, lines: np.ndarray, what: str = "time") -> None:
-    """Raise naming the line of a stamp far outside the others (:func:`skinav_graph.imu_timing.stamp_outliers`)."""
-    from ..imu_timing import stamp_outliers
+    """Raise naming the line of a stamp far outside the others (:func:`skinav_graph.sensors.imu_timing.stamp_outliers`)."""
     bad = stamp_outliers(t)
     if bad.size:
         i = int(bad[0])

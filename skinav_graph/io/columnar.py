@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import Trajectory
-from ..errors import InputFileError
-from ..rotations import euler_from_R
+from ..data.samples import Trajectory
+from ..core.errors import InputFileError
+from ..nav.rotations import euler_from_R
 from . import native
 
 

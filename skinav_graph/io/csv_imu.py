@@ -3,18 +3,18 @@
 A mapping (:class:`CsvImuMapping`, :class:`CsvMagMapping`; frozen settings, loadable from run.yaml with
 :func:`imu_mapping_from_config` / :func:`mag_mapping_from_config`) says how the table is laid out (delimiter,
 comment prefix, header or positional names), which columns hold time and data and in which declared units.
-Samples are returned in the *sensor* axes (the mounting rotation is applied by :class:`~skinav_graph.data.Run`),
+Samples are returned in the *sensor* axes (the mounting rotation is applied by :class:`~skinav_graph.data.samples.Run`),
 in SI units, with times in GPST Unix seconds.
 
 Time
     ``time_unit`` s, ms, us, ns, or ``sample_time_fine`` (Xsens SampleTimeFine: 10 kHz ticks of the device clock,
     a 32-bit counter that wraps every 4.97 days; the wrap is undone). ``time_system`` says what the numbers count
-    (:data:`skinav_graph.io.timesys.TIME_SYSTEMS`). SampleTimeFine is a device clock: it becomes absolute through
+    (``skinav_graph.io.timesys.TIME_SYSTEMS``). SampleTimeFine is a device clock: it becomes absolute through
     ``utc_columns`` (Xsens UTC_Year … UTC_Nano; rows whose ``utc_valid`` flags lack bit 0x04 "UTC valid" are not
     used) as counter + median(UTC − counter), or stays relative to power-on (+ ``time_offset_s``) without them.
     ``time_offset_s`` is added last (a logging latency such as −0.125 s).
 Sample-time convention
-    ``interval_end`` (the convention of :mod:`skinav_graph.data`): sample j holds the mean specific force and rate
+    ``interval_end`` (the convention of :mod:`skinav_graph.data.samples`): sample j holds the mean specific force and rate
     over (t[j−1], t[j]], as integrating units deliver (Xsens: its Acc/Gyr outputs come from the strapdown
     integration and its inverse, MTi User Manual MT0605P §4.9.3). ``instantaneous``: the value was measured at
     t[j] (register reads of a consumer MEMS chip); the sample is taken to cover the interval around that instant,
@@ -29,12 +29,18 @@ Units
 Plausibility (``check_units``)
     The median specific-force norm must be 3–30 m/s² (≈ 9.8 on Earth), a gyro column with more than 1 % of
     |values| above 10 rad/s is in deg/s, the median field norm must be 5–200 µT, and the median interval
-    0.1 ms – 0.5 s (IMU) or – 2 s (magnetometer). A violation raises :class:`InputFileError` naming the column and
+    0.1 ms – 0.5 s (IMU) or – 2 s (magnetometer). A violation raises :class:`.InputFileError` naming the column and
     the unit the numbers look like.
+Space delimiter
+    With a space delimiter (``auto`` on a header without tab, comma or semicolon, ``whitespace``) an empty field
+    is a run of spaces (MT Manager writes nothing between two delimiters): when the fields of a line do not match
+    the header, single spaces separate the fields; a table padded into columns is read by the header's column
+    positions (each value under the name it overlaps).
 Errors
     Missing/empty file, a line with a different number of fields than the header, an unparsable number, NaN/inf in a
-    used column, unsorted or duplicate times: :class:`InputFileError` with the 1-based line. Unused columns are
-    not parsed (MT Manager writes NaN or nothing in columns it has no data for).
+    used column, unsorted or duplicate times: :class:`.InputFileError` with the 1-based line. Unused columns are
+    not parsed (MT Manager writes NaN or nothing in columns it has no data for). A last line cut mid-write (no
+    line end: the logger lost power) is dropped with a warning naming file and line.
 """
 from __future__ import annotations
 
@@ -47,12 +53,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import ImuSamples, MagSamples
-from ..errors import ConfigError, DataError, InputFileError
-from ..settings import from_mapping, setting, to_mapping
+from ..data.samples import ImuSamples, MagSamples
+from ..core.errors import ConfigError, DataError, InputFileError
+from ..core.settings import from_mapping, setting, to_mapping
 from . import timesys
 from ._common import (_TIME_SCALE_S, check_accel_unit, check_gyro_unit, check_increasing, check_interval,
                       check_mag_unit, read_lines)
+from .textfile import tolerating_cut_line
 
 STANDARD_GRAVITY_MPS2 = 9.80665
 _STF_WRAP = 2 ** 32
@@ -162,7 +169,7 @@ class CsvMagMapping(CsvLayout):
     mag_unit: str = setting("uT", doc="unit of the mag columns", choices=("uT", "gauss", "nT", "au"))
     mag_au_norm_uT: float | None = setting(None, doc="field strength (µT) that 1 a.u. stands for (mag_unit au: "
                                                      "the local field where the magnetic calibration was done, "
-                                                     "e.g. from skinav_graph.earth.reference_field_n_uT)",
+                                                     "e.g. from skinav_graph.nav.earth.reference_field_n_uT)",
                                            unit="µT", range=(10.0, 80.0))
 
     def __post_init__(self) -> None:
@@ -325,8 +332,46 @@ def _detect_delimiter(header: str) -> str | None:
     return None
 
 
-def _read_table(path: Path, layout: CsvLayout) -> _Table:
-    lines = read_lines(path)
+def _space_fields(header: str, ncol: int, line: str) -> list[str] | None:
+    """The ``ncol`` fields of a space-delimited line in which empty fields collapsed into runs of spaces, or None.
+
+    MT Manager (and other exporters) write an empty field as nothing between two delimiters, so with a space
+    delimiter an empty field is one more space: splitting on single spaces restores it. A table padded into
+    columns (values aligned under the header names) is read by position instead: each value belongs to the header
+    column its characters overlap most.
+    """
+    fields = line.split(" ")
+    while len(fields) > ncol and fields[-1] == "":     # trailing spaces
+        fields.pop()
+    if len(fields) == ncol:
+        return fields
+    cols = [(m.start(), m.end()) for m in re.finditer(r"\S+", header)]
+    if len(cols) != ncol:
+        return None
+    out = [""] * ncol
+    for m in re.finditer(r"\S+", line):
+        overlap = [min(m.end(), e) - max(m.start(), b) for b, e in cols]
+        j = int(np.argmax(overlap))
+        if overlap[j] <= 0 or out[j]:
+            return None                                  # between two columns, or two values under one name
+        out[j] = m.group()
+    return out
+
+
+def _align_space_delimited(path: Path, header: str, ncol: int, data: list[str], line_no: np.ndarray
+                           ) -> list[str] | None:
+    """``data`` re-joined with tabs after :func:`_space_fields`, or None when a line cannot be aligned."""
+    out = []
+    for text in data:
+        f = _space_fields(header, ncol, text)
+        if f is None or any("\t" in x for x in f):
+            return None
+        out.append("\t".join(f))
+    return out
+
+
+def _read_table(path: Path, layout: CsvLayout, drop_cut_line: bool = False) -> _Table:
+    lines = read_lines(path, drop_cut_line=drop_cut_line)
     comment = layout.comment
     i = layout.skip_lines
     n = len(lines)
@@ -374,6 +419,11 @@ def _read_table(path: Path, layout: CsvLayout) -> _Table:
     else:
         counts = np.fromiter(map(lambda s: s.count(delim), data), np.int64, len(data)) + 1
     bad = np.flatnonzero(counts != ncol)
+    if bad.size and delim is None and header_line and not layout.column_names and "\t" not in lines[header_line - 1]:
+        # A space delimiter: empty fields are runs of spaces (MT Manager exports). Aligned, they read as tabs.
+        aligned = _align_space_delimited(path, lines[header_line - 1], ncol, data, np.asarray(line_no))
+        if aligned is not None:
+            data, delim, bad = aligned, "\t", bad[:0]
     if bad.size:
         r = int(bad[0])
         src = "the header" if header_line and not layout.column_names else "column_names"
@@ -574,8 +624,9 @@ def _check_accel(tab: _Table, cols: tuple[str, ...], declared: str, f_mps2: np.n
     check_accel_unit(tab.path, tab.header_line, cols, declared, f_mps2, raw)
 
 
-def _open(path: Path, m: CsvLayout, data_refs: list[tuple[str, str]]) -> tuple[_Table, int]:
-    tab = _read_table(path, m)
+def _open(path: Path, m: CsvLayout, data_refs: list[tuple[str, str]], drop_cut_line: bool = False
+          ) -> tuple[_Table, int]:
+    tab = _read_table(path, m, drop_cut_line)
     dropped = 0
     if m.skip_incomplete_rows:
         tab, dropped = _drop_incomplete(tab, data_refs)
@@ -592,10 +643,16 @@ def read_imu_csv(path: str | Path, mapping: CsvImuMapping | None = None, rate_hz
 
 def load_imu_csv(path: str | Path, mapping: CsvImuMapping | None = None, rate_hz: float | None = None
                  ) -> tuple[ImuSamples, CsvTiming]:
-    """:func:`read_imu_csv` and how its time stamps were made (absolute or relative, source column, skipped rows)."""
+    """:func:`read_imu_csv` and how its time stamps were made (absolute or relative, source column, skipped rows).
+    A last line cut mid-write is dropped with a warning (:func:`~skinav_graph.io.textfile.tolerating_cut_line`)."""
     m = mapping or CsvImuMapping()
-    path = Path(path)
-    tab, dropped = _open(path, m, [(c, k) for k in ("accel", "gyro", "delta_v", "delta_angle") for c in getattr(m, k)])
+    return tolerating_cut_line(path, lambda cut: _load_imu(Path(path), m, rate_hz, cut))
+
+
+def _load_imu(path: Path, m: CsvImuMapping, rate_hz: float | None, drop_cut_line: bool
+              ) -> tuple[ImuSamples, CsvTiming]:
+    tab, dropped = _open(path, m, [(c, k) for k in ("accel", "gyro", "delta_v", "delta_angle") for c in getattr(m, k)],
+                         drop_cut_line)
     t, timing = _times(tab, m, "IMU", rate_hz)
     timing = dataclasses.replace(timing, skipped_rows=dropped)
     if m.sample_time == "instantaneous":
@@ -651,10 +708,14 @@ def read_mag_csv(path: str | Path, mapping: CsvMagMapping | None = None, rate_hz
 
 def load_mag_csv(path: str | Path, mapping: CsvMagMapping | None = None, rate_hz: float | None = None
                  ) -> tuple[MagSamples, CsvTiming]:
-    """:func:`read_mag_csv` and how its time stamps were made."""
+    """:func:`read_mag_csv` and how its time stamps were made (a last line cut mid-write: as for IMU files)."""
     m = mapping or CsvMagMapping()
-    path = Path(path)
-    tab, dropped = _open(path, m, [(c, "mag") for c in m.mag])
+    return tolerating_cut_line(path, lambda cut: _load_mag(Path(path), m, rate_hz, cut))
+
+
+def _load_mag(path: Path, m: CsvMagMapping, rate_hz: float | None, drop_cut_line: bool
+              ) -> tuple[MagSamples, CsvTiming]:
+    tab, dropped = _open(path, m, [(c, "mag") for c in m.mag], drop_cut_line)
     t, timing = _times(tab, m, "magnetometer", rate_hz)
     timing = dataclasses.replace(timing, skipped_rows=dropped)
     raw = tab.numbers([tab.index(c, "mag") for c in m.mag], list(m.mag))

@@ -30,18 +30,19 @@ Reference trajectories without velocity columns get velocities from the position
 """
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..data import QUALITY_SINGLE, GnssFixes, Trajectory
-from ..earth import R_en, LocalFrame
-from ..errors import ConfigError, DataError, InputFileError
-from ..settings import setting
+from ..data.samples import QUALITY_SINGLE, GnssFixes, Trajectory
+from ..nav.earth import R_en, LocalFrame
+from ..core.errors import ConfigError, DataError, InputFileError
+from ..core.settings import setting
 from ._common import ReadReport
+from .textfile import tolerating_cut_line
 from .csv_imu import CsvLayout, CsvTiming, _mapping_from_config, _open, _times
+from ..nav.rotations import quat_wxyz_from_R
 
 # ENU → NED for vectors, and FRD → FLU for body vectors (x_flu = B x_frd).
 _T_NED_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -195,10 +196,13 @@ def _optional(tab, cols) -> np.ndarray:
 
 # ---- readers ----------------------------------------------------------------------------------------------------
 def load_gnss_csv(path: str | Path, mapping: CsvGnssMapping) -> tuple[GnssFixes, ReadReport]:
-    """GNSS fixes (GPST Unix seconds) from a CSV file, and the report of skipped rows."""
-    m = mapping
-    path = Path(path)
-    tab, _ = _open(path, m, [(c, "position") for c in m.position])
+    """GNSS fixes (GPST Unix seconds) from a CSV file, and the report of skipped rows (a last line cut mid-write
+    is dropped and reported)."""
+    return tolerating_cut_line(path, lambda cut: _load_gnss(Path(path), mapping, cut))
+
+
+def _load_gnss(path: Path, m: CsvGnssMapping, drop_cut_line: bool) -> tuple[GnssFixes, ReadReport]:
+    tab, _ = _open(path, m, [(c, "position") for c in m.position], drop_cut_line)
     t, timing = _times(tab, m, "GNSS")
     if not timing.absolute:
         raise InputFileError(path, "GNSS times must be absolute: declare the absolute time of the first row with "
@@ -263,12 +267,17 @@ def read_gnss_csv(path: str | Path, mapping: CsvGnssMapping) -> GnssFixes:
 def load_reference_csv(path: str | Path, mapping: CsvReferenceMapping, frame: LocalFrame
                        ) -> tuple[Trajectory, CsvTiming]:
     """A reference trajectory in the run frame ``frame`` from a CSV file, and how its times were made
-    (absolute GPST Unix seconds, or relative: then on the run clock)."""
+    (absolute GPST Unix seconds, or relative: then on the run clock). A last line cut mid-write is dropped with
+    a warning."""
+    return tolerating_cut_line(path, lambda cut: _load_reference(Path(path), mapping, frame, cut))
+
+
+def _load_reference(path: Path, m: CsvReferenceMapping, frame: LocalFrame, drop_cut_line: bool
+                    ) -> tuple[Trajectory, CsvTiming]:
     from scipy.spatial.transform import Rotation
-    m = mapping
-    path = Path(path)
     att_cols = m.euler or m.quaternion
-    tab, _ = _open(path, m, [(c, "position") for c in m.position] + [(c, "attitude") for c in att_cols])
+    tab, _ = _open(path, m, [(c, "position") for c in m.position] + [(c, "attitude") for c in att_cols],
+                   drop_cut_line)
     t, timing = _times(tab, m, "reference")
     lat, lon, h = _geodetic(tab, m, frame)
     pos_n = frame.to_n(lat, lon, h)
@@ -296,7 +305,6 @@ def load_reference_csv(path: str | Path, mapping: CsvReferenceMapping, frame: Lo
         vel_n = np.einsum("nij,nj->ni", R_n_l, v_l)
     else:
         vel_n = np.gradient(pos_n, t, axis=0) if len(t) > 1 else np.zeros_like(pos_n)
-    from ..rotations import quat_wxyz_from_R
     try:
         return Trajectory(t, pos_n, vel_n, quat_wxyz_from_R(R_nb)), timing
     except DataError as err:

@@ -1,8 +1,8 @@
 """Trajectory exports: CSV (every sample, with 1-sigma columns), GPX 1.1 and KML (for maps and Google Earth),
 and SRT / WebVTT subtitle tracks (time, speed and split every 0.1 s, for a video of the run).
 
-Each writer takes the :class:`~skinav_graph.data.Trajectory` (run time ``t_s`` and n-frame states), the run's
-:class:`~skinav_graph.earth.LocalFrame` and ``epoch_gpst_unix_s``, the absolute GPST Unix time of run time 0, and
+Each writer takes the :class:`~skinav_graph.data.samples.Trajectory` (run time ``t_s`` and n-frame states), the run's
+:class:`~skinav_graph.nav.earth.LocalFrame` and ``epoch_gpst_unix_s``, the absolute GPST Unix time of run time 0, and
 writes its file atomically (:func:`skinav_graph.io.atomic.atomic_write_text`).
 
 Heights: the trajectory's heights are ellipsoidal (WGS-84). GPX ``ele`` and KML ``absolute`` altitudes are read
@@ -31,14 +31,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import Gates, Trajectory
-from ..earth import LocalFrame
-from ..errors import DataError, InputFileError
-from ..rotations import wrap_angle
+from ..data.samples import Gates, Trajectory
+from ..nav.earth import LocalFrame
+from ..core.errors import DataError, InputFileError
+from ..nav.rotations import wrap_angle
 from . import timesys
 from ._common import read_lines
 from .atomic import atomic_write_text
 from .export_settings import ExportSettings
+from . import geoid
 
 GPX_NS = "http://www.topografix.com/GPX/1/1"
 GPXTPX_NS = "http://www.garmin.com/xmlschemas/TrackPointExtension/v2"
@@ -62,7 +63,6 @@ def export_heights(lat_deg, lon_deg, h_m, settings: ExportSettings) -> Heights:
     if settings.geoid_separation_m is not None:
         return Heights(h - settings.geoid_separation_m,
                        f"height above the geoid with the given undulation N = {settings.geoid_separation_m:g} m")
-    from . import geoid
     n = np.atleast_1d(geoid.undulation_m(lat_deg, lon_deg))
     return Heights(h - n, f"height above the {geoid.MODEL_LABEL} (≈ above mean sea level), N = "
                           f"{float(np.median(n)):.2f} m here")
@@ -99,7 +99,6 @@ def _columns(traj: Trajectory, frame: LocalFrame, epoch_gpst_unix_s: float,
     cols = [("t_run_s", traj.t_s, 6), ("gpst_unix_s", traj.t_s + epoch_gpst_unix_s, 6),
             ("lat_deg", np.asarray(lat), 9), ("lon_deg", np.asarray(lon), 9), ("h_m", np.asarray(h), 4)]
     if geoid_height:
-        from . import geoid
         cols.append(("h_geoid_m", np.asarray(h) - geoid.undulation_m(lat, lon), 4))
     cols += [
             ("e_m", traj.pos_n[:, 1], 4), ("n_m", traj.pos_n[:, 0], 4), ("u_m", -traj.pos_n[:, 2], 4),
@@ -324,6 +323,7 @@ def write_exports(folder: str | Path, name: str, traj: Trajectory, frame: LocalF
 def write_subtitles(folder: str | Path, name: str, traj: Trajectory, settings: ExportSettings, *,
                     gates: Gates | None = None, window_s=None) -> list[Path]:
     """``<name>.srt`` and ``<name>.vtt`` with the same cues (:func:`subtitle_cues`)."""
+    # lazy import: +21 ms of import time, paid only when this runs
     from ..evaluate.course import gate_splits
     names, tg = (), None
     if gates is not None and len(gates):
@@ -345,7 +345,7 @@ EXPORT_KINDS = ("csv", "gpx", "kml")
 
 def write_export(kind: str, path: str | Path, traj: Trajectory, run, settings: ExportSettings | None = None) -> Path:
     """One export of ``traj`` for the pipeline: ``kind`` csv, gpx or kml, with the frame, epoch and gates of
-    ``run`` (a :class:`~skinav_graph.data.Run` whose ``epoch_gpst_unix_s`` is set)."""
+    ``run`` (a :class:`~skinav_graph.data.samples.Run` whose ``epoch_gpst_unix_s`` is set)."""
     s = settings or ExportSettings()
     epoch = getattr(run, "epoch_gpst_unix_s", None)
     if epoch is None or not math.isfinite(epoch) or epoch < timesys.GPS_EPOCH_UNIX_S:

@@ -1,4 +1,4 @@
-"""GPX tracks as phone apps export them -> :class:`~skinav_graph.data.GnssFixes` (GPST Unix seconds).
+"""GPX tracks as phone apps export them -> :class:`~skinav_graph.data.samples.GnssFixes` (GPST Unix seconds).
 
 Parsed with gpxpy (GPX 1.0 and 1.1). Per point: latitude, longitude, UTC ``<time>`` (converted to GPS time
 with the leap seconds), the height from ``<ele>`` — or from ``<geoidheight>`` for apps that put the elevation
@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import GnssFixes
-from ..errors import DataError, InputFileError
-from ..settings import setting
+from ..data.samples import GnssFixes
+from ..core.errors import DataError, InputFileError
+from ..core.settings import setting
 from ._common import ReadReport, read_bytes, require
 from .timesys import gpst_unix_from_unix_utc
 

@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import NAV_STATE_NAMES, Gates, GnssFixes, ImuSamples, MagSamples, Trajectory
-from ..errors import InputFileError
-from ..rotations import euler_from_R
+from ..data.samples import NAV_STATE_NAMES, Gates, GnssFixes, ImuSamples, MagSamples, Trajectory
+from ..core.errors import InputFileError
+from ..nav.rotations import euler_from_R
 from ._common import check_accel_unit, check_gyro_unit, check_interval, check_mag_unit
 from .tables import format_table, read_table, table_bytes
 

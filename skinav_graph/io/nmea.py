@@ -1,8 +1,11 @@
-"""NMEA 0183 logs (GGA, RMC, VTG, GST, GSA, ZDA) into :class:`GnssFixes`.
+"""NMEA 0183 logs (GGA, RMC, VTG, GST, GSA, ZDA) into :class:`.GnssFixes`.
 
 Sentences are parsed with ``pynmea2`` (a well-kept parser that validates the ``*hh`` checksum and knows the field
 layout of each sentence type and talker), so this module only decides what the fields mean. Talkers GP, GN, GL, GA,
-BD/GB and GQ/QZ are accepted; other sentences (GSV, GLL, TXT, proprietary ``$P...``) are ignored.
+BD/GB and GQ/QZ are accepted; other standard sentences (GSV, GLL, TXT, ...) are ignored. Sentences with a valid
+checksum that are not standard NMEA — proprietary ``$P...`` (``$PUBX``, ``$PQTM...``), vendor sentences outside
+the talker + type scheme (Unicore ``$SNRSTAT``, ``$GYOACC``), unknown sentence types or the used types from
+other talkers — are skipped in any mode and counted by address in the report (``ignored``).
 
 Epochs
     Consecutive sentences with the same UTC time of day form one epoch; untimed sentences (VTG, GSA) belong to the
@@ -10,7 +13,7 @@ Epochs
     Sentences of several talkers for one epoch (a SiRFstarV writes ``$GPGGA`` and ``$GLGGA``) are merged into that
     epoch: the combined ``GN`` sentence is used when there is one, else the first, and the others are counted in
     the report. A second GGA/RMC/GST of the *same* talker with the time of the current epoch, or a time earlier
-    than the previous epoch (other than a midnight rollover), raises :class:`InputFileError` naming the line.
+    than the previous epoch (other than a midnight rollover), raises :class:`.InputFileError` naming the line.
     Lines starting with ``#`` are comments (gpsd's logs carry a ``#`` header) and are skipped in any mode.
 Position and quality
     From GGA: ellipsoidal height = altitude (MSL) + geoid separation; a GGA without the separation raises unless
@@ -36,9 +39,11 @@ Velocity
     Below ``low_speed_mps`` with no course (receivers leave the course empty when nearly static) the horizontal
     velocity is 0 with σ = hypot(sigma_speed_mps, speed); a missing course at speed gives no velocity.
 Checksums
-    A line that fails its checksum (or has none) raises by default (``strict: true``): a corrupted position is worse
-    than a missing one, and a log full of them usually means the wrong file or baud rate. With ``strict: false``
-    such lines, and lines that are not NMEA at all, are skipped and counted in the :class:`ReadReport`.
+    A line that fails its checksum (or has none), and a broken sentence of a type this reader uses, raise by
+    default (``strict: true``): a corrupted position is worse than a missing one, and a log full of them usually
+    means the wrong file or baud rate. With ``strict: false`` such lines, and lines that are not NMEA at all, are
+    skipped and counted in the ``ReadReport``. A last line cut mid-write (no line end) is dropped and
+    reported in either mode.
 """
 from __future__ import annotations
 
@@ -50,16 +55,18 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import GnssFixes
-from ..errors import DataError, InputFileError
-from ..settings import setting
+from ..data.samples import GnssFixes
+from ..core.errors import DataError, InputFileError
+from ..core.settings import setting
 from . import timesys
 from ._common import ReadReport, check_increasing, parse_float, read_lines, require
+from .textfile import tolerating_cut_line
 
 KNOT_MPS = 1852.0 / 3600.0
 TALKERS = ("GP", "GN", "GL", "GA", "BD", "GB", "GQ", "QZ")
 # NMEA GGA fix quality → RTKLIB quality flag (None: not a usable position).
 NMEA_TO_RTKLIB_QUALITY = {1: 5, 2: 4, 3: 6, 4: 1, 5: 2}
+USED_SENTENCES = ("GGA", "RMC", "VTG", "GST", "GSA", "ZDA")
 
 
 @dataclass(frozen=True)
@@ -180,12 +187,44 @@ def _parse_date(path, line: int, msg) -> _dt.date | None:
         raise InputFileError(path, f"ZDA: invalid date {'-'.join(s[::-1])!r}", line=line) from None
 
 
+def _checksum_problem(line: str) -> str | None:
+    """None when the sentence carries a ``*hh`` checksum that matches (XOR of the characters between ``$`` and
+    ``*``), else what is wrong."""
+    star = line.rfind("*")
+    if star < 1 or len(line) < star + 3:
+        return "checksum missing"
+    x = 0
+    for c in line[1:star]:
+        x ^= ord(c)
+    given = line[star + 1:star + 3]
+    try:
+        ok = int(given, 16) == x
+    except ValueError:
+        ok = False
+    return None if ok else f"checksum {given} in the sentence, {x:02X} computed"
+
+
+def _foreign(line: str, known_types) -> str | None:
+    """The address of a checksum-valid sentence this reader does not read (proprietary, vendor, unknown type,
+    a used type from another talker), else None (a standard sentence: parsed, and a broken one raises)."""
+    address = line[1:line.find(",")] if "," in line else line[1:line.rfind("*")]
+    if address.startswith("P") or len(address) != 5 or not address.isalnum():
+        return address
+    talker, kind = address[:2], address[2:]
+    if kind not in known_types or (kind in USED_SENTENCES and talker not in TALKERS):
+        return address
+    return None
+
+
 def load_nmea(path: str | Path, options: NmeaOptions | None = None) -> tuple[GnssFixes, ReadReport]:
     """Read an NMEA log; returns the fixes and a report of what was skipped."""
+    return tolerating_cut_line(path, lambda cut: _load(Path(path), options or NmeaOptions(), cut))
+
+
+def _load(path: Path, opt: NmeaOptions, drop_cut_line: bool) -> tuple[GnssFixes, ReadReport]:
     pynmea2 = require("pynmea2", "nmea")
-    opt = options or NmeaOptions()
-    path = Path(path)
-    lines = read_lines(path, encoding="latin-1")
+    known_types = pynmea2.TalkerSentence.sentence_types
+    lines = read_lines(path, encoding="latin-1", drop_cut_line=drop_cut_line)
     rep = ReadReport(str(path))
     epochs: list[_Epoch] = []
     cur: _Epoch | None = None
@@ -203,6 +242,18 @@ def load_nmea(path: str | Path, options: NmeaOptions | None = None) -> tuple[Gns
                 raise InputFileError(path, f"not an NMEA sentence (expected '$'): {line[:40]!r}", line=ln)
             rep.skip("non-NMEA lines")
             continue
+        if line.startswith("$"):
+            problem = _checksum_problem(line)
+            if problem is not None:
+                if opt.strict:
+                    raise InputFileError(path, f"NMEA checksum failed ({problem}); use strict: false to skip such "
+                                               "lines", line=ln)
+                rep.skip("checksum failures")
+                continue
+            address = _foreign(line, known_types)
+            if address is not None:
+                rep.ignore(f"${address}")
+                continue
         try:
             msg = pynmea2.parse(line, check=True)
         except pynmea2.ChecksumError as err:
@@ -223,7 +274,7 @@ def load_nmea(path: str | Path, options: NmeaOptions | None = None) -> tuple[Gns
         if not isinstance(msg, pynmea2.TalkerSentence) or msg.talker not in TALKERS:
             continue
         kind = msg.sentence_type
-        if kind not in ("GGA", "RMC", "VTG", "GST", "GSA", "ZDA"):
+        if kind not in USED_SENTENCES:
             continue
         if kind in ("VTG", "GSA"):
             if cur is not None and getattr(cur, kind.lower()) is None:
@@ -338,7 +389,7 @@ def load_nmea(path: str | Path, options: NmeaOptions | None = None) -> tuple[Gns
 
 
 def read_nmea(path: str | Path, options: NmeaOptions | None = None, **overrides) -> GnssFixes:
-    """Read an NMEA log into :class:`GnssFixes` (GPST Unix seconds); options may be overridden by keyword,
+    """Read an NMEA log into :class:`.GnssFixes` (GPST Unix seconds); options may be overridden by keyword,
     e.g. ``read_nmea(p, date=datetime.date(2025, 8, 28), strict=False)``. Skipped epochs are logged."""
     opt = dataclasses.replace(options or NmeaOptions(), **overrides)
     fixes, rep = load_nmea(path, opt)

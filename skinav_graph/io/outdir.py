@@ -2,7 +2,7 @@
 
 Every command that writes (solve, demo, simulate, campaign, and the commands built on them) calls
 :func:`check_output_dir` first. A folder may be written when it does not exist, is empty, or carries the
-marker file :data:`MARKER_NAME` that this program writes into every output folder it makes (a JSON object:
+marker file ``MARKER_NAME`` that this program writes into every output folder it makes (a JSON object:
 ``program``, ``version``, ``command``, ``created_utc`` and ``files``, every file it wrote there). It is refused,
 with one line naming the folder and the reason, when it
 
@@ -14,19 +14,22 @@ with one line naming the folder and the reason, when it
   carries its own marker is an output of its own (the demo's ``run/`` and ``solution/``);
 * cannot be created or written (permissions, read-only file system).
 
-:func:`skinav_graph.io.atomic.staged_directory` writes the marker into the staged folder and replaces an old
+:func:`staged_directory` writes the marker into the staged folder and replaces an old
 output only after the new one is complete.
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Iterator
 
-from ..errors import OutputError
+from ..core.errors import OutputError
+from .atomic import atomic_write_text
 
 MARKER_NAME = ".skinav_graph_output.json"
 PROGRAM = "skinav_graph"
@@ -137,7 +140,6 @@ def make_output_root(folder: str | Path, command: str) -> Path:
     try:
         out.mkdir(parents=True, exist_ok=True)
         if read_marker(out) is None:
-            from .atomic import atomic_write_text
             atomic_write_text(out / MARKER_NAME, marker_text(command))
     except OSError as err:
         raise OutputError(out, f"cannot be written: {err.strerror or err}") from None
@@ -145,3 +147,41 @@ def make_output_root(folder: str | Path, command: str) -> Path:
 
 
 __all__ = ["MARKER_NAME", "check_output_dir", "make_output_root", "marker_text", "read_marker", "written_files"]
+
+
+@contextlib.contextmanager
+def staged_directory(final: str | Path, command: str = "") -> Iterator[Path]:
+    """Yield a fresh temporary folder holding the output marker of ``command``; on success it becomes
+    ``final``, replacing an old output of this program (see :func:`check_output_dir`)."""
+    final = check_output_dir(final, command=command)
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent))
+    except OSError as err:
+        raise OutputError(final, f"cannot be written: {err.strerror or err}") from None
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(stage, 0o777 & ~umask)      # mkdtemp makes it private; the result is an ordinary folder
+    try:
+        (stage / MARKER_NAME).write_text(marker_text(command or "skinav_graph"), encoding="utf-8")
+        yield stage
+        # the marker lists what was written, so that a file added later is recognised as someone else's
+        (stage / MARKER_NAME).write_text(marker_text(command or "skinav_graph", written_files(stage)),
+                                         encoding="utf-8")
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    old = None
+    if final.exists():
+        try:
+            check_output_dir(final, command=command)     # still ours (or empty) after the work
+        except BaseException:
+            shutil.rmtree(stage, ignore_errors=True)
+            raise
+        old = final.parent / f".{final.name}.old-{os.getpid()}"
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(final, old)
+    os.replace(stage, final)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)

@@ -11,9 +11,14 @@ The last ``%`` header line before the data names the columns, e.g.::
   geodetic solution). Heights must be ellipsoidal: a header saying ``height=.../geodetic`` (above the geoid) is
   refused unless ``geoid_separation_m`` (the undulation N, h = H + N) is given; the same argument fixes files whose
   heights are known to be above the geoid without saying so.
-* Sigmas: ``sdn, sde, sdu`` become ``sigma_pos_n`` (north, east, down). A row with a sigma <= 0 is skipped and
-  counted in the read report (logged); a velocity with a sigma <= 0 (not all zero) is dropped from its fix. RTKLIB also writes the cross terms
-  ``sdne, sdeu, sdun`` as signed square roots of the covariances (sign(c)·√|c|); :class:`GnssFixes` keeps
+* Sigmas: ``sdn, sde, sdu`` become ``sigma_pos_n`` (north, east, down). A sigma of 0 means "not estimated":
+  RTKLIB's rnx2rtkp writes zeros on many kinematic rows, fixed solutions among them, RTKLIB-EX on degenerate
+  ones, and a reference trajectory may have none at all. Such rows are kept; their zero sigmas are replaced by
+  the typical sigma of the row's quality flag (:data:`QUALITY_SIGMA_M`, ``zero_sigma: quality``, the default)
+  or by one configured value in metres (``zero_sigma: 0.5``); in ECEF files (axes x, y, z) the row's whole
+  NED sigma is replaced. The read report says how many rows got which sigma. A row with a negative sigma is
+  skipped and counted; a velocity with a sigma <= 0 (not all zero) is dropped from its fix. RTKLIB also writes the cross terms
+  ``sdne, sdeu, sdun`` as signed square roots of the covariances (sign(c)·√|c|); :class:`.GnssFixes` keeps
   per-axis sigmas only, so they are read, checked and dropped (ECEF covariances are rotated to NED in full first,
   then reduced to the diagonal).
 * Velocity: ``vn, ve, vu`` (up positive) become ``vel_n = (vn, ve, −vu)`` with ``sdvn, sdve, sdvu``; without velocity
@@ -27,11 +32,26 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import GnssFixes
-from ..earth import R_en
-from ..errors import DataError, InputFileError
+from ..data.samples import QUALITY_NAMES, GnssFixes
+from ..nav.earth import R_en
+from ..core.errors import ConfigError, DataError, InputFileError
 from . import timesys
 from ._common import ReadReport, check_increasing, parse_float, parse_int, read_lines
+from .textfile import tolerating_cut_line
+
+#: Typical 1-sigma per axis (horizontal, vertical; m) of a solution by RTKLIB quality flag, given to rows whose
+#: sigmas are 0 (not estimated). RTK fixed: 1–2 cm horizontal, about twice that vertical; float: decimetres (the
+#: l1_float sensor profile's 0.25/0.5 m); SBAS and DGPS: sub-metre to metre-level code solutions; single point:
+#: a few metres; PPP: decimetres once converged. Conservative rather than optimistic: a row without its own
+#: sigma should not pull the solution harder than a typical row of its quality.
+QUALITY_SIGMA_M: dict[int, tuple[float, float]] = {
+    1: (0.02, 0.04),     # fix
+    2: (0.25, 0.5),      # float
+    3: (1.0, 2.0),       # sbas
+    4: (0.7, 1.5),       # dgps
+    5: (2.5, 5.0),       # single
+    6: (0.15, 0.3),      # ppp
+}
 
 _POSITION_KINDS = {"latitude(deg)": "llh", "latitude(d'\")": "dms", "x-ecef(m)": "xyz", "e-baseline(m)": "enu"}
 
@@ -134,23 +154,35 @@ def _signed_square(v: np.ndarray) -> np.ndarray:
 
 
 def read_rtklib_pos(path: str | Path, *, time_system: str | None = None,
-                    geoid_separation_m: float | None = None) -> GnssFixes:
-    """Read an RTKLIB ``.pos`` solution file into :class:`GnssFixes` (times in GPST Unix seconds).
+                    geoid_separation_m: float | None = None, zero_sigma: str | float = "quality") -> GnssFixes:
+    """Read an RTKLIB ``.pos`` solution file into :class:`.GnssFixes` (times in GPST Unix seconds).
 
     ``time_system`` overrides the header's time label (``gpst``/``gpst_unix`` = GPS scale, ``utc``/``unix_utc`` =
     UTC scale). ``geoid_separation_m`` is added to every height when the file holds heights above the geoid.
-    Skipped rows are logged.
+    ``zero_sigma``: what a sigma of 0 becomes — ``"quality"`` (:data:`QUALITY_SIGMA_M`) or a value in metres.
+    Skipped rows and replaced sigmas are logged.
     """
-    fixes, rep = load_rtklib_pos(path, time_system=time_system, geoid_separation_m=geoid_separation_m)
+    fixes, rep = load_rtklib_pos(path, time_system=time_system, geoid_separation_m=geoid_separation_m,
+                                 zero_sigma=zero_sigma)
     rep.log()
     return fixes
 
 
-def load_rtklib_pos(path: str | Path, *, time_system: str | None = None,
-                    geoid_separation_m: float | None = None) -> tuple[GnssFixes, ReadReport]:
-    """:func:`read_rtklib_pos` with the report of what was kept and skipped."""
-    path = Path(path)
-    lines = read_lines(path)
+def load_rtklib_pos(path: str | Path, *, time_system: str | None = None, geoid_separation_m: float | None = None,
+                    zero_sigma: str | float = "quality", reference: bool = False) -> tuple[GnssFixes, ReadReport]:
+    """:func:`read_rtklib_pos` with the report of what was kept, skipped and replaced. A last line cut mid-write
+    is dropped and reported (:func:`~skinav_graph.io.textfile.tolerating_cut_line`). ``reference``: the file is
+    a reference whose sigmas are not used, so rows without them are not worth a note."""
+    if not (zero_sigma == "quality" or (isinstance(zero_sigma, (int, float)) and not isinstance(zero_sigma, bool)
+                                        and zero_sigma > 0)):
+        raise ConfigError(f"expected 'quality' or a sigma in metres > 0, got {zero_sigma!r}", key_path="zero_sigma")
+    return tolerating_cut_line(path, lambda cut: _load(Path(path), time_system, geoid_separation_m, zero_sigma,
+                                                       reference, cut))
+
+
+def _load(path: Path, time_system, geoid_separation_m, zero_sigma, reference: bool, drop_cut_line: bool
+          ) -> tuple[GnssFixes, ReadReport]:
+    lines = read_lines(path, drop_cut_line=drop_cut_line)
     col_idx, time_label, names, kind, height_kind = _parse_header(path, lines)
     if kind == "enu":
         raise InputFileError(path, "ENU baseline solutions are not supported: export lat/lon/height (or x/y/z-ecef)",
@@ -273,15 +305,15 @@ def load_rtklib_pos(path: str | Path, *, time_system: str | None = None,
     if ns is not None:
         first_bad((ns != np.round(ns)) | (ns < 0), lambda k: f"ns: expected a satellite count, got {ns[k]:g}")
     sd = np.column_stack([C(k) for k in sd_keys])
-    # Unusable sigmas (0 or negative: a reference trajectory written without sigmas, degenerate covariances of
-    # RTKLIB-EX kinematic output) make a row unusable, not the file: such rows are skipped and counted.
     rep = ReadReport(str(path), records=len(line_no))
-    keep = ~(sd <= 0).any(axis=1)
+    # A negative sigma is no sigma at all (a corrupted row): skipped and counted. A zero sigma is "not estimated"
+    # (rnx2rtkp kinematic rows, RTKLIB-EX degenerate rows, references without sigmas): replaced below.
+    keep = ~(sd < 0).any(axis=1)
     if not keep.all():
-        rep.skip("rows with position sigmas <= 0", int((~keep).sum()))
+        rep.skip("rows with negative position sigmas", int((~keep).sum()))
     if not keep.any():
-        raise InputFileError(path, "no row has positive position sigmas (sdn, sde, sdu): nothing can be weighted",
-                             line=int(line_no[0]))
+        raise InputFileError(path, "every row has a negative position sigma (sdn, sde, sdu)", line=int(line_no[0]))
+    zero_sd = (sd == 0) & keep[:, None]
     cross = np.column_stack([C(k) for k in cross_keys]) if has_cross else np.zeros_like(sd)
     if has_vel:
         v = np.column_stack([C(k) for k in vel_keys])
@@ -299,9 +331,14 @@ def load_rtklib_pos(path: str | Path, *, time_system: str | None = None,
         R_ne = np.swapaxes(R_en(np.radians(lat), np.radians(lon)), -1, -2)
         cov = _cov_from_sd(sd, cross)
         sigma_pos_n = np.sqrt(np.diagonal(R_ne @ cov @ np.swapaxes(R_ne, -1, -2), axis1=1, axis2=2))
+        zero_sd = np.repeat(zero_sd.any(axis=1, keepdims=True), 3, axis=1)   # ECEF axes: the whole NED row
     else:
         lat, lon, h = pos[:, 0], pos[:, 1], pos[:, 2]
         sigma_pos_n = sd.copy()   # sdn, sde, sdu → north, east, down (a sigma does not change sign)
+    if zero_sd.any():
+        sigma_pos_n[zero_sd] = _replacement_sigmas(q, zero_sigma)[zero_sd]
+        if not reference:
+            rep.notes.append(_zero_sigma_note(q, zero_sd.any(axis=1), zero_sigma))
     if geoid_separation_m is not None:
         h = h + float(geoid_separation_m)
 
@@ -323,6 +360,26 @@ def load_rtklib_pos(path: str | Path, *, time_system: str | None = None,
                          opt(vel_n), opt(sigma_vel_n), None if ns is None else ns[keep].astype(np.int64)), rep
     except DataError as err:
         raise InputFileError(path, str(err)) from None
+
+
+def _replacement_sigmas(q: np.ndarray, zero_sigma) -> np.ndarray:
+    """(N, 3) north, east, down sigmas for rows without their own: by quality flag, or one configured value."""
+    if zero_sigma == "quality":
+        hv = np.array([QUALITY_SIGMA_M[int(k)] for k in q])
+        return hv[:, [0, 0, 1]]
+    return np.full((len(q), 3), float(zero_sigma))
+
+
+def _zero_sigma_note(q: np.ndarray, rows: np.ndarray, zero_sigma) -> str:
+    n = int(rows.sum())
+    if zero_sigma != "quality":
+        return f"{n} rows with zero sigmas given {float(zero_sigma):g} m (zero_sigma)"
+    parts = []
+    for k in sorted(set(q[rows].astype(int).tolist())):
+        h, v = QUALITY_SIGMA_M[k]
+        parts.append(f"{int((q[rows] == k).sum())} Q={k} {QUALITY_NAMES[k]} {h:g}/{v:g} m")
+    return f"{n} rows with zero sigmas given the typical sigma of their quality flag (horizontal/vertical: " \
+           f"{', '.join(parts)})"
 
 
 def _cov_from_sd(sd: np.ndarray, cross: np.ndarray) -> np.ndarray:

@@ -8,9 +8,9 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..data import Gates, Trajectory
-from ..earth import LocalFrame
-from ..errors import InputFileError
+from ..data.samples import Gates, Trajectory
+from ..nav.earth import LocalFrame
+from ..core.errors import InputFileError
 from .native import read_gates, read_trajectory
 
 

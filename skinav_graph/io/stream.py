@@ -1,7 +1,7 @@
 """Native tables of any length, a batch at a time: writing them in chunks and reading them by time windows.
 
 Long recordings (a training day: 8 hours of 100 Hz IMU are ~3 million rows) must not be held in memory at once.
-:class:`TableWriter` appends rows to a native table (same layout as :mod:`.tables`: ``#`` comments, a header
+:class:`TableWriter` appends rows to a native table (same layout as :mod:`~skinav_graph.io.tables`: ``#`` comments, a header
 line, comma-separated shortest round-trip numbers, written by :func:`.tables.csv_rows` with pyarrow's CSV
 writer, the writer of every native table); :func:`iter_table` reads one back in blocks of whole lines, each parsed by ``pyarrow.csv``, and checks what
 :func:`.tables.read_table` checks (header, numbers, finite values, strictly increasing ``t_s``), naming the file
@@ -15,7 +15,8 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from ..errors import InputFileError
+from ..core.errors import InputFileError
+from .textfile import log, without_cut_line
 from .tables import csv_rows
 
 BATCH_BYTES = 8 << 20
@@ -103,8 +104,22 @@ def iter_table(path: str | Path, expected: Sequence[str], *, kind: str, nan_ok: 
             try:
                 batch = pacsv.read_csv(io.BytesIO(block), **opts)
             except pa.ArrowInvalid as err:
-                raise InputFileError(path, f"malformed {kind} table in lines {line}-{line + n_lines - 1}: "
-                                           f"{_arrow_message(err)}") from None
+                # The file's last line without its line end (a recording cut mid-write) is dropped with a warning
+                # when the rest reads: only the last block can end without one (whole lines are read).
+                whole = without_cut_line(block)
+                cut = line + n_lines - 1
+                try:
+                    if len(whole) == len(block.rstrip(b"\x00")):
+                        raise pa.ArrowInvalid("no cut line")
+                    batch = pacsv.read_csv(io.BytesIO(whole), **opts) if whole.strip() else None
+                except pa.ArrowInvalid:
+                    raise InputFileError(path, f"malformed {kind} table in lines {line}-{line + n_lines - 1}: "
+                                               f"{_arrow_message(err)}") from None
+                log.warning(f"{path}: line {cut} dropped: the file ends inside it (the recording was cut "
+                            f"mid-write?), and it does not read ({_arrow_message(err)})")
+                n_lines -= 1
+                if batch is None:
+                    continue
             out = {c: batch.column(i).to_numpy(zero_copy_only=False) for i, c in enumerate(header)}
             n = batch.num_rows
             lines = line + np.arange(n)

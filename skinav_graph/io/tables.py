@@ -16,11 +16,12 @@ from __future__ import annotations
 import io
 import re
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..errors import InputFileError
+from ..core.errors import InputFileError
+from .textfile import tolerating_cut_line, without_cut_line
 
 _PRECISION = re.compile(r"^%\.(\d+)([fg])$")
 _POW10 = 10.0 ** np.arange(23)                              # exact doubles
@@ -65,36 +66,47 @@ def rounded(values: np.ndarray, fmt: str) -> np.ndarray:
 
 
 def csv_rows(columns: Sequence[str], data: np.ndarray, int_columns: Sequence[str] = (),
-             formats: Sequence[str] | None = None) -> bytes:
-    """The rows of ``data`` (rows, len(columns)) as CSV bytes, no header: integers for ``int_columns`` (NaN as
-    -1), floats rounded by :func:`rounded` to ``formats`` (one per column; None: exact) in shortest form."""
+             formats: Sequence[str] | None = None, text_columns: Mapping[str, Sequence[str]] | None = None) -> bytes:
+    """The rows of ``data`` (rows, number of numeric columns) as CSV bytes, no header: integers for
+    ``int_columns`` (NaN as -1), floats rounded by :func:`rounded` to ``formats`` (one per numeric column; None:
+    exact) in shortest form. ``text_columns`` (name -> one string per row) are the columns of ``columns`` not in
+    ``data``, written as they are (e.g. a satellite id)."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
+    text = dict(text_columns or {})
+    numeric = [c for c in columns if c not in text]
     data = np.asarray(data, dtype=float)
-    if data.ndim != 2 or data.shape[1] != len(columns):
-        raise ValueError(f"table data has shape {data.shape}, expected (rows, {len(columns)})")
+    if data.ndim != 2 or data.shape[1] != len(numeric):
+        raise ValueError(f"table data has shape {data.shape}, expected (rows, {len(numeric)})")
     if not len(data):
         return b""
     ints = set(int_columns)
-    fmts = ["%r"] * len(columns) if formats is None else list(formats)
-    arrays = []
-    for j, c in enumerate(columns):
+    fmts = ["%r"] * len(numeric) if formats is None else list(formats)
+    arrays = {}
+    for j, c in enumerate(numeric):
         col = data[:, j]
         if c in ints or fmts[j] == "%d":
-            arrays.append(pa.array(np.where(np.isfinite(col), col, -1).astype(np.int64)))
+            arrays[c] = pa.array(np.where(np.isfinite(col), col, -1).astype(np.int64))
         else:
-            arrays.append(pa.array(rounded(col, fmts[j])))
+            arrays[c] = pa.array(rounded(col, fmts[j]))
+    for c, values in text.items():
+        if len(values) != len(data):
+            raise ValueError(f"text column {c!r} has {len(values)} rows, the table {len(data)}")
+        arrays[c] = pa.array([str(v) for v in values], pa.string())
     sink = io.BytesIO()
-    pacsv.write_csv(pa.Table.from_arrays(arrays, names=[f"c{j}" for j in range(len(columns))]), sink,
-                    write_options=pacsv.WriteOptions(include_header=False))
+    pacsv.write_csv(pa.Table.from_arrays([arrays[c] for c in columns], names=[f"c{j}" for j in range(len(columns))]),
+                    sink, write_options=pacsv.WriteOptions(include_header=False,
+                                                           # satellite ids and the like, unquoted
+                                                           **({"quoting_style": "none"} if text else {})))
     return sink.getvalue()
 
 
 def table_bytes(columns: Sequence[str], data: np.ndarray, comments: Sequence[str] = (),
-                int_columns: Sequence[str] = (), formats: Sequence[str] | None = None) -> bytes:
+                int_columns: Sequence[str] = (), formats: Sequence[str] | None = None,
+                text_columns: Mapping[str, Sequence[str]] | None = None) -> bytes:
     """A whole table file: ``#`` comments, the header line and :func:`csv_rows`."""
     head = "".join(f"# {c}\n" for c in comments) + ",".join(columns) + "\n"
-    return head.encode("utf-8") + csv_rows(columns, data, int_columns, formats)
+    return head.encode("utf-8") + csv_rows(columns, data, int_columns, formats, text_columns)
 
 
 def format_table(columns: Sequence[str], data: np.ndarray, comments: Sequence[str] = (),
@@ -113,15 +125,23 @@ def read_table(path: str | Path, expected: Sequence[str], *, kind: str,
     """Read a native table and check its header against ``expected`` column names.
 
     Columns in ``optional`` may be absent (they are then missing from the result); ``nan_ok`` columns may hold
-    ``nan``. Errors name the file, the 1-based line and what was expected.
+    ``nan``. Errors name the file, the 1-based line and what was expected. A last line cut mid-write (no line end:
+    the recording stopped while writing it) that does not read is dropped with a warning
+    (:func:`~skinav_graph.io.textfile.tolerating_cut_line`).
     """
-    path = Path(path)
+    return tolerating_cut_line(path, lambda cut: _read_table(Path(path), expected, kind, nan_ok, optional, cut))
+
+
+def _read_table(path: Path, expected: Sequence[str], kind: str, nan_ok: Sequence[str], optional: Sequence[str],
+                drop_cut_line: bool) -> dict[str, np.ndarray]:
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
         raise InputFileError(path, f"{kind} file not found") from None
     except OSError as err:
         raise InputFileError(path, f"cannot read {kind} file: {err}") from None
+    if drop_cut_line:
+        raw = without_cut_line(raw)
     header_line, header, body_start = _header(raw, path, kind, expected)
     missing = [c for c in expected if c not in header and c not in optional]
     unknown = [c for c in header if c not in expected]
@@ -148,6 +168,7 @@ def read_table(path: str | Path, expected: Sequence[str], *, kind: str,
         out[name] = col
     if "t_s" in out:
         if kind in ("IMU", "magnetometer"):    # continuous samplers; a GNSS log may have a lone early fix
+            # lazy import: +17 ms of import time, paid only when this runs
             from ._common import check_far_stamps
             check_far_stamps(path, out["t_s"], line_no, "time stamp")
         d = np.diff(out["t_s"])

@@ -11,11 +11,11 @@ Conversions provided here:
   send only a time of week) and 10-bit week rollover (:func:`full_week_from_truncated`).
 * Calendar date-time on the GPS scale ↔ GPST Unix (:func:`gpst_unix_from_calendar`,
   :func:`calendar_from_gpst_unix`).
-* UTC ↔ GPST with the leap-second table (:data:`LEAP_SECONDS`, GPS − UTC = 18 s since 2017-01-01):
+* UTC ↔ GPST with the leap-second table (``LEAP_SECONDS``, GPS − UTC = 18 s since 2017-01-01):
   POSIX-UTC seconds (:func:`gpst_unix_from_unix_utc`, :func:`unix_utc_from_gpst_unix`), and UTC calendar fields
   including the inserted second 23:59:60 (:func:`gpst_unix_from_utc_calendar`, :func:`iso_utc_from_gpst_unix`).
-  Times before the GPS epoch raise :class:`~skinav_graph.errors.DataError`.
-* Numeric time columns in a declared system (:data:`TIME_SYSTEMS`, :func:`gpst_unix_from_numeric`).
+  Times before the GPS epoch raise :class:`~skinav_graph.core.errors.DataError`.
+* Numeric time columns in a declared system (``TIME_SYSTEMS``, :func:`gpst_unix_from_numeric`).
 
 POSIX (Unix) UTC time cannot represent an inserted leap second: the POSIX value of 23:59:60.x equals that of the
 following 00:00:00.x. :func:`unix_utc_from_gpst_unix` therefore maps the leap second onto the first second of the
@@ -30,7 +30,7 @@ import datetime as _dt
 
 import numpy as np
 
-from ..errors import DataError
+from ..core.errors import ConfigError, DataError
 
 GPS_EPOCH_UNIX_S = 315964800.0          # 1980-01-06T00:00:00 (GPS = UTC then) in Unix seconds
 SECONDS_PER_WEEK = 604800.0
@@ -259,7 +259,7 @@ def iso_utc_from_gpst_unix(t_gpst_unix, decimals: int = 3) -> list[str] | str:
 
 
 def gpst_unix_from_numeric(values, time_system: str):
-    """Numbers of a time column in ``time_system`` (see :data:`TIME_SYSTEMS`) → GPST Unix seconds.
+    """Numbers of a time column in ``time_system`` (see ``TIME_SYSTEMS``) → GPST Unix seconds.
 
     gpst_unix: identity. gpst: seconds since the GPS epoch 1980-01-06 (continuous GPS seconds). unix_utc and utc:
     POSIX UTC seconds (the leap seconds in force are added).
@@ -321,3 +321,11 @@ def gpst_unix_from_instant(value, time_system: str) -> float:
     if gps:
         return float(gpst_unix_from_calendar(value.year, value.month, value.day, value.hour, value.minute, sec))
     return float(gpst_unix_from_utc_calendar(value.year, value.month, value.day, value.hour, value.minute, sec))
+
+
+def parse_date(value, key_path: str, file: str | None = None) -> _dt.date:
+    """A date from YAML (``2026-12-13`` unquoted is a date, quoted a string): both are accepted."""
+    try:
+        return as_date(value)
+    except DataError as err:
+        raise ConfigError(str(err), key_path=key_path, file=file) from None

@@ -1,6 +1,6 @@
 """The IMU as every estimator models it: white noise, the bias processes, unestimated scale factors, vibration.
 
-Built once per run from the sensor profile (:class:`skinav_graph.sensors.ImuErrorModel`, what the simulator
+Built once per run from the sensor profile (:class:`skinav_graph.sensors.profiles.ImuErrorModel`, what the simulator
 draws) and the ``model.imu`` settings; the EKF turns it into process noise and bias states, the factor graph
 into preintegration covariances and bias factors. The choices made here, once for both:
 
@@ -16,8 +16,8 @@ into preintegration covariances and bias factors. The choices made here, once fo
   ``scale_factor_correlation_s`` — as white noise of density² = (σ_s |x − x̄|)² T_c, which does not depend on
   how often a solver propagates.
 * Biases (accelerometer, gyro; measured = true + bias) follow one :class:`BiasProcess`.
-* What the IMU did not measure — the samples lost in a gap (:func:`skinav_graph.imu_timing.bridge_gaps`) and
-  the part of a clipped peak above the range (:func:`skinav_graph.saturation.reconstruct_peaks`) — is
+* What the IMU did not measure — the samples lost in a gap (:func:`skinav_graph.sensors.imu_timing.bridge_gaps`) and
+  the part of a clipped peak above the range (:func:`skinav_graph.sensors.saturation.reconstruct_peaks`) — is
   reconstructed once, in :func:`repair_imu`, and is *unknown* to the estimators: each reconstructed stretch
   carries the 1-sigma σ̄ of its mean (per axis) as extra noise, density² σ̄² T over the stretch's T seconds —
   the variance of a constant error of σ̄ held over the stretch (σ̄² T² in the increment), spread as white noise
@@ -31,12 +31,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data import ImuSamples, Run
-from ..imu_timing import DEFAULT_GAP_WINDOW_S, bridge_gaps, imu_timing
-from ..saturation import (DEFAULT_FIT_SAMPLES, DEFAULT_FLAT_SAMPLES, DEFAULT_MARGIN, Saturation, detect_saturation,
-                          reconstruct_peaks)
-from ..sensors import ImuErrorModel, gauss_markov_discrete, random_walk_density
-from ..settings import setting
+from ..data.samples import ImuSamples, Run
+from ..sensors.imu_timing import DEFAULT_GAP_WINDOW_S, bridge_gaps, imu_timing
+from ..sensors.saturation import (DEFAULT_FIT_SAMPLES, DEFAULT_FLAT_SAMPLES, DEFAULT_MARGIN, Saturation,
+                                  detect_saturation, reconstruct_peaks)
+from ..sensors.profiles import ImuErrorModel, gauss_markov_discrete, random_walk_density
+from ..core.settings import setting
 
 BIAS_PROCESSES = ("turn_on_plus_gauss_markov", "gauss_markov", "random_walk")
 
@@ -91,7 +91,7 @@ class ImuModelSettings:
 class BiasProcess:
     """Accelerometer and gyro biases as stacked 6-vectors (accel xyz, gyro xyz).
 
-    ``kind`` is one of :data:`BIAS_PROCESSES`. The *evolving* part follows b_{k+1} = φ b_k + w (mean zero);
+    ``kind`` is one of ``BIAS_PROCESSES``. The *evolving* part follows b_{k+1} = φ b_k + w (mean zero);
     for ``turn_on_plus_gauss_markov`` the total bias is a constant c plus the evolving part g, so
     b_{k+1} − c = φ (b_k − c) + w.
     """

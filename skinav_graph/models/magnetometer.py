@@ -30,7 +30,7 @@ Gating, one rule for both solvers: a sample (or block) whose field magnitude dif
 this works before any estimate exists); a block of about a second (the graph's keyframe interval, the EKF's
 1-s windows) whose mean residual at the smoothed solution — in the n frame, where an anomaly is a fixed
 vector — has a normalised square above the χ²(3) quantile ``gate_probability`` is rejected
-(:func:`screen_blocks`); the samples within ``reject_neighbours_s`` of a rejected one go with it (an anomaly's
+(:func:`screen_samples`); the samples within ``reject_neighbours_s`` of a rejected one go with it (an anomaly's
 tails). The smoothed solution knows the attitude on both sides of an anomaly; a forward filter, gating on its
 innovations, follows the anomaly's slow rise into its disturbance states and lets it through.
 """
@@ -40,11 +40,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..chi2 import chi2_quantile
-from ..errors import SolverError
-from ..rotations import skew
-from ..sensors import gauss_markov_mean_variance
-from ..settings import setting
+from ..nav.chi2 import chi2_quantile
+from ..core.errors import SolverError
+from ..nav.rotations import skew
+from ..sensors.profiles import gauss_markov_mean_variance
+from ..core.settings import setting
+from ..nav.earth import reference_field_n_uT
 
 DISTURBANCES = ("estimate", "none")
 FIELD_ERRORS = ("estimate", "none")
@@ -224,7 +225,7 @@ def running_mean(t_s: np.ndarray, values: np.ndarray, span_s: float) -> tuple[np
 def screen_samples(mag: MagModel, t_s: np.ndarray, field_b_uT: np.ndarray, d_b: np.ndarray | None = None,
                    dh_n: np.ndarray | None = None, residual_n: np.ndarray | None = None) -> np.ndarray:
     """(N,) bool: the samples the shared gates accept, decided per sample on the ~1 s around it
-    (:data:`GATE_BLOCK_S`, the factor graph's keyframe blocks): the mean magnitude |m − d| against the local field's
+    (``GATE_BLOCK_S``, the factor graph's keyframe blocks): the mean magnitude |m − d| against the local field's
     |h_n + δh_n| (``norm_gate_uT``), and — given ``residual_n`` (N, 3), each sample's R m − (h_n + δh_n) − R d at a
     smoothed solution, in the n frame where an anomaly is a fixed vector — the χ²(3) gate on its mean with the
     variance of such a mean (:meth:`MagModel.block_variance`). The samples within ``reject_neighbours_s`` of a
@@ -263,7 +264,6 @@ def mag_model(run, settings: MagModelSettings = MagModelSettings(), declination_
               ) -> MagModel:
     """The shared magnetometer model of ``run`` (which must have magnetometer samples and a date);
     ``declination_sigma_deg`` is the σ of the model's declination (``model.alignment``)."""
-    from ..earth import reference_field_n_uT
     if run.date is None:
         raise SolverError("the magnetometer needs the date of the run for the WMM reference field: give 'date' "
                           "in run.yaml or switch the magnetometer off (scenario.use_magnetometer: false)")

@@ -1,6 +1,6 @@
 """Standing still as every estimator models it: zero velocity and zero rotation in the detected static phases.
 
-The static phases are detected once per run (:func:`skinav_graph.alignment.detect_static`, in the problem
+The static phases are detected once per run (:func:`skinav_graph.problem.alignment.detect_static`, in the problem
 set-up) and handed to every solver. While static:
 
 * zero velocity: v_n = 0 with σ ``zupt_sigma_mps`` (a skier standing in the start house still sways by
@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..settings import setting
+from ..core.settings import setting
 
 
 @dataclass(frozen=True)

@@ -6,11 +6,11 @@ offset, a real logger's recording never does):
 
 * δt_gnss, IMU against GNSS (GPS time): the IMU's clock reads *late* by δt_gnss — the IMU sample stamped τ
   was taken at GPS time τ − δt_gnss (a logging latency), so the GNSS fix of GPS time t measures the state at
-  IMU time t + δt_gnss. To first order (:mod:`.gnss`) the antenna position becomes p + R a + v_ant δt and its
+  IMU time t + δt_gnss. To first order (:mod:`~skinav_graph.models.gnss`) the antenna position becomes p + R a + v_ant δt and its
   velocity v_ant + a_ant δt (v_ant, a_ant the antenna's velocity and acceleration). A file is corrected by
   ``inputs.imu.time_offset_s = −δt_gnss`` (the drive set's −0.125 s is δt_gnss = +0.125 s).
 * δt_mag, magnetometer against IMU: the magnetometer sample stamped t_m was taken at IMU time t_m + δt_mag, so
-  the body has turned by ω δt_mag from the attitude at t_m (:mod:`.magnetometer`). Zero for a unit whose
+  the body has turned by ω δt_mag from the attitude at t_m (:mod:`~skinav_graph.models.magnetometer`). Zero for a unit whose
   magnetometer shares the IMU's clock and sampling (``mag_sigma_s: 0`` says so and estimates nothing).
 
 The solvers run on the IMU's clock; their output is stamped on GPS time, t = τ − δt̂_gnss
@@ -18,6 +18,10 @@ The solvers run on the IMU's clock; their output is stamped on GPS time, t = τ 
 too early or too late is off by ẋ σ_δt (0.17° of attitude at 3 rad/s per millisecond), which the covariance
 of the IMU-clock trajectory does not contain — with the cross-covariance of the offset and the state, which
 each solver keeps (the EKF's offset state, the graph's joint marginals).
+
+Separate loggers are seconds to hours apart and drift: before any of this, the offset is found from the motion
+both sensors see and the stamps corrected by it (:mod:`skinav_graph.problem.clock_alignment`, ``coarse`` below),
+so the estimate here only ever sees the remainder.
 
 The first-order models are accurate while the residual offset is small (the antenna accelerates by ~30 m/s²
 in a ski turn: ½ a δt² is 6 mm at 20 ms, 0.15 m at 100 ms). When a solution finds |δt̂| above
@@ -32,9 +36,49 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..data import Run, Trajectory
-from ..rotations import log_so3
-from ..settings import setting
+from ..data.samples import Run, Trajectory
+from ..nav.rotations import log_so3, slerp_attitude
+from ..core.settings import setting
+
+
+@dataclass(frozen=True)
+class CoarseClockSettings:
+    """How the clocks of separate loggers are first put together (``model.time_offset.coarse``;
+    :mod:`skinav_graph.problem.clock_alignment`): the offset searched over ``range_s`` from the turns both
+    sensors see, the clock's rate error where the record is long enough, before the fine estimate."""
+
+    search: str | bool = setting("auto", choices=("auto", True, False),
+                                 doc="find the IMU–GNSS clock offset (and the logger's drift) from the motion both "
+                                     "sensors see before solving: true, false (the stamps are within the fine "
+                                     "estimate's reach, max_abs_s), or auto — whenever the offsets are estimated "
+                                     "(estimate true, or auto on a recording that does not declare synchronous "
+                                     "clocks)")
+    range_s: float = setting(3600.0, doc="offsets searched: within ± this of the stamps as read (an IMU file with "
+                                         "times relative to its start: every placement that overlaps the GNSS; "
+                                         "the day command: the whole day)", unit="s", range=(1.0, 86400.0))
+    min_speed_mps: float = setting(1.0, doc="the GNSS course is used where the horizontal speed exceeds this (and "
+                                            "five times its σ)", unit="m/s", range=(0.1, 20.0))
+    course_from: str = setting("auto", choices=("auto", "position", "velocity"),
+                               doc="the GNSS course from central differences of the positions (time-symmetric: "
+                                   "receivers often report velocities averaged over the epoch or filtered, which "
+                                   "delays them), from the receiver's velocities, or auto: positions when their "
+                                   "horizontal σ are at most 0.5 m, else velocities")
+    min_turning_deg: float = setting(360.0, doc="total GNSS course change needed (sum of |Δcourse| above "
+                                                "min_speed_mps): less is too little motion to align", unit="deg",
+                                     range=(10.0, 1e6))
+    min_correlation: float = setting(0.5, doc="the IMU's turn rate must match the GNSS course rate at least this "
+                                              "well (normalised correlation) at the offset found",
+                                     range=(0.05, 0.99))
+    ambiguity_ratio: float = setting(0.5, doc="another offset that explains the turns with at least this fraction "
+                                              "of the best one's strength (explained over unexplained variance, "
+                                              "r²/(1 − r²)) makes the alignment ambiguous: it stops and names both",
+                                     range=(0.05, 0.99))
+    drift_ppm: float | None = setting(None, doc="the IMU logger's clock rate error when known (its stamps run fast "
+                                                "by this); null: estimated where the motion spans drift_min_span_s",
+                                      unit="ppm", range=(-1000.0, 1000.0))
+    drift_min_span_s: float = setting(1200.0, doc="the drift is estimated when the aligned stretches of motion "
+                                                  "span at least this (a day of runs); a shorter record is "
+                                                  "aligned by one offset", unit="s", range=(60.0, 86400.0))
 
 
 @dataclass(frozen=True)
@@ -58,6 +102,9 @@ class TimeOffsetSettings:
     recentre_s: float = setting(0.005, doc="a solution whose offset exceeds this is solved again on stamps shifted "
                                 "by it, so that the first-order models only see the remainder", unit="s",
                                 range=(0.0, 10.0), open_low=True)
+    coarse: CoarseClockSettings = setting(default_factory=CoarseClockSettings,
+                                          doc="the clock offset of separate loggers found first, over seconds to "
+                                              "hours, and the logger's drift")
 
 
 @dataclass(frozen=True, eq=False)
@@ -143,35 +190,48 @@ def next_shift(history: list[tuple[float, float]]) -> float:
     return a1 + r1
 
 
-def solve_recentred(solve_once, problem, locate=None):
-    """``solve_once(problem, n, final) -> (output, (residual IMU–GNSS offset, residual magnetometer offset))``:
-    solved; while the residuals exceed ``recentre_s`` the problem is shifted by the offsets found
-    (:func:`next_shift`, at most :data:`MAX_RECENTRING` times) and solved again for the offsets only
-    (``final`` False: no covariance, no output), then once in full on the last shift. ``locate`` (same
-    signature), when given, finds the offsets instead — first, before any full solve — for a solver whose own
-    solve is slow with the offsets estimated (iSAM2 re-eliminates the offset, linked to every fix, at every
-    update). The earlier solves' time is in the output's timings as ``recentring``."""
-    t0 = time.perf_counter()
+def solve_recentred(solve_once, problem, locate=None, warm=None):
+    """``solve_once(problem, n, final, warm) -> (output, (residual IMU–GNSS offset, residual magnetometer offset),
+    warm)``: solved, the offsets first. With offsets estimated, the problem is solved for them only (``final``
+    False: no covariance, no output); while the residuals exceed ``recentre_s`` it is shifted by the offsets found
+    (:func:`next_shift`, at most ``MAX_RECENTRING`` times) and solved for them again, then once in full on the
+    last shift. Each solve hands the next what it solved (``warm``, the solver's own: initial values a graph maps
+    to its keyframes on the shifted stamps, a filter's forward pass that the full solve of the same problem
+    takes over), so that the solves after the first start from a solution, not from scratch. ``locate`` (same
+    signature), when given, finds the offsets instead, for a solver whose own solve is slow with the offsets
+    estimated (iSAM2 re-eliminates the offset, linked to every fix, at every update); its ``warm`` goes to the
+    full solve too. ``warm``: what the first solve starts from (a solution of this problem with other GNSS
+    exclusions: :mod:`skinav_graph.solvers.robust`; see :func:`recentred_at`). The time before the full solve
+    is in the output's timings as ``recentring`` (the offsets found) and the number of shifts in its
+    calibration (``recentred``)."""
     estimating = problem.timing is not None and (problem.timing.estimate_gnss or problem.timing.estimate_mag)
-    if locate is not None and estimating:
-        out, (_, est) = None, locate(problem, 0, False)
-    else:
-        locate = solve_once
-        out, est = solve_once(problem, 0, True)
+    if not estimating:
+        return solve_once(problem, 0, True, warm)[0]
+    t0 = time.perf_counter()
+    find = solve_once if locate is None else locate
+    _, est, warm = find(problem, 0, False, warm)
     n = 0
     history = []
-    while n < MAX_RECENTRING and problem.timing is not None and needs_recentring(problem.timing, *est):
+    while n < MAX_RECENTRING and needs_recentring(problem.timing, *est):
         tm = problem.timing
         history.append((tm.applied_gnss_s, est[0]))
         step = tm.clip(next_shift(history) - tm.applied_gnss_s)[0]      # never beyond the bound
         problem = problem.recentred(step, est[1])
         n += 1
-        _, est = locate(problem, n, False)
-    if out is None or n:
-        spent = time.perf_counter() - t0
-        out, _ = solve_once(problem, n, True)
-        out.timings_s["recentring"] = spent
+        _, est, warm = find(problem, n, False, warm)
+    spent = time.perf_counter() - t0
+    out = solve_once(problem, n, True, warm)[0]
+    out.timings_s["recentring"] = spent
     return out
+
+
+def recentred_at(problem, applied_gnss_s: float, applied_mag_s: float):
+    """``problem`` on stamps that carry these shifts (those of the last solve of a solution of it: solving again
+    from that solution starts where it ended, not from the recorded stamps)."""
+    tm = problem.timing
+    if tm is None or (applied_gnss_s == tm.applied_gnss_s and applied_mag_s == tm.applied_mag_s):
+        return problem
+    return problem.recentred(applied_gnss_s - tm.applied_gnss_s, applied_mag_s - tm.applied_mag_s)
 
 
 def state_rates(traj: Trajectory) -> np.ndarray:
@@ -199,12 +259,11 @@ def restamp(traj: Trajectory, offset_s: float, variance_s2: float | np.ndarray =
     ``offsets_s`` (N,): the offset each sample was estimated with, where it evolved along the run (a forward
     filter's estimate at each epoch, a chunked smoother's per chunk). The states agree with those, so the sample
     shown at GPS time τ − δt̂ is the trajectory's at IMU time τ + (δt_τ − δt̂), interpolated (linearly, the
-    attitude by SLERP: :func:`skinav_graph.evaluate.align.slerp_attitude`); ``variance_s2`` and ``cross_n`` are
+    attitude by SLERP: :func:`skinav_graph.nav.rotations.slerp_attitude`); ``variance_s2`` and ``cross_n`` are
     then those of the per-sample estimates."""
     if offset_s == 0.0 and np.all(np.asarray(variance_s2) == 0.0) and offsets_s is None:
         return traj
     if offsets_s is not None and np.any(np.asarray(offsets_s) != offset_s):
-        from ..evaluate.align import slerp_attitude
         t = traj.t_s
         tq = np.clip(t + np.asarray(offsets_s, float) - offset_s, t[0], t[-1])
         lin = lambda a: None if a is None else np.stack(
@@ -223,5 +282,6 @@ def restamp(traj: Trajectory, offset_s: float, variance_s2: float | np.ndarray =
                       traj.gyro_bias_b, traj.sigma_bias)
 
 
-__all__ = ["TimeOffsetSettings", "TimeOffsetModel", "time_offset_model", "estimates_offsets", "shifted_run", "needs_recentring",
-           "recentred", "state_rates", "restamp", "solve_recentred", "next_shift", "MAX_RECENTRING"]
+__all__ = ["TimeOffsetSettings", "CoarseClockSettings", "TimeOffsetModel", "time_offset_model", "estimates_offsets",
+           "shifted_run", "needs_recentring", "recentred", "state_rates", "restamp", "solve_recentred", "next_shift",
+           "MAX_RECENTRING", "recentred_at"]

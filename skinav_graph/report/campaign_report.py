@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from ..errors import DataError
+from ..core.errors import DataError
 from .document import Document, flatten, fmt
 from .figures import new_figure, solution_styles
 from .tables import (DIFF_UNITS, HEADERS, KEYS, TITLES, UNITS, _final_solutions, _fmt, is_clean, stress_rows,
@@ -199,8 +199,17 @@ def grid_rows(cfg, records: list[dict], wall_s: float | None) -> list[list[str]]
     if cfg.solve:
         rows += [[f"solve.{k}", v] for k, v in flatten(cfg.solve)]
     faults = getattr(cfg, "faults", ())
+    for v in getattr(getattr(cfg, "runs", None), "variants", ()):
+        rows.append([f"run variant {v.name}", ", ".join(f"{k}: {x}" for k, x in flatten(v.simulation or {})) or "–"])
     for f in faults:
-        rows.append([f"fault {f.name}", ", ".join(f"{k}: {v}" for k, v in flatten(f.simulation or {})) or "–"])
+        what = ", ".join(f"{k}: {v}" for k, v in flatten(f.simulation or {})) or ("" if f.combine else "–")
+        if f.combine:
+            what = " + ".join(f.combine) + (f"; {what}" if what else "")
+        on = [v for v in getattr(f, "variants", ("base",)) if v != "base"]
+        rows.append([f"fault {f.name}", what + (f" (on {', '.join(on)})" if on else "")])
+    pairs = getattr(cfg, "pairs", None)
+    if pairs is not None and pairs.faults:
+        rows.append(["fault pairs", f"every pair of {', '.join(pairs.faults)} (on {', '.join(pairs.variants)})"])
     axes = "runs × faults × outages × magnetometer" if faults else "runs × outages × magnetometer"
     rows.append(["cells", f"{len(records)} ({axes}), {len(records) * len(solvers)} solves"])
     cell_s = sum(float(r.get("wall_s", 0.0)) for r in records)
@@ -272,7 +281,7 @@ def build_campaign_report(cfg, records: list[dict], tables: dict, *, wall_s: flo
         doc.heading("Stress table: faults against the clean run")
         doc.note(stress["rule"])
         headers, rows = stress_rows(stress)
-        faulty = [r for r in stress["rows"] if r["fault"] != "clean"]
+        faulty = [r for r in stress["rows"] if not r["fault"].split(" @")[0] == "clean"]
         doc.table(headers, rows, caption=f"Each cell: value on the fault runs (clean run) ×ratio. "
                                          f"{sum(r['verdict'] == 'pass' for r in faulty)} of {len(faulty)} fault "
                                          "cells pass.")

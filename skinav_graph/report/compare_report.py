@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .. import __version__
-from ..data import Gates
+from ..data.samples import Gates
 from ..evaluate.compare import SIGNIFICANCE, PhaseDifferences, RunComparison, RunOnCourse
 from . import figures as F
 from .document import Document, fmt

@@ -2,14 +2,14 @@
 
 Every function takes core data (Run, SolverOutputs, Evaluations, GateSplits) and returns a
 ``matplotlib.figure.Figure`` built without pyplot (no global figure registry, no display, no backend
-switch: ``Figure.savefig`` renders with Agg). Functions raise :class:`~skinav_graph.errors.DataError` when
+switch: ``Figure.savefig`` renders with Agg). Functions raise :class:`~skinav_graph.core.errors.DataError` when
 what they plot is absent (no reference, no outage, no static phase...); :func:`skinav_graph.report.single`
 decides which apply to a run.
 
 Curves are thinned before plotting (``max_points``): noisy signals keep each bucket's minimum and maximum so
 that peaks survive, smooth ones a stride. One colour per solver (:func:`solution_styles`: a colour-blind safe
 palette without red, so that rejected measurements, black ×, stand out); forward-filter solutions (names ending
-in ``_forward``) are dashed, the reference is black. Every band is ±3σ (:data:`SIGMA_SCALE`). Axes carry ids
+in ``_forward``) are dashed, the reference is black. Every band is ±3σ (``SIGMA_SCALE``). Axes carry ids
 (``set_gid``) where tests read what a figure shows (limits, lines) rather than its pixels.
 
 Titles of axes are placed with ``y=1.0`` (no ticks above any axes here): matplotlib's automatic placement
@@ -26,10 +26,14 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from ..data import OutageWindow, Run, Trajectory
-from ..errors import DataError
+from ..data.samples import OutageWindow, Run, Trajectory
+from ..core.errors import DataError
 from ..evaluate import ERROR_KEYS, ERROR_UNITS, Evaluation, GateSplits, PointEvaluation, course_kinematics
-from ..solution import INNOVATION_AXES, INNOVATION_UNITS, SolverOutput
+from ..evaluate.sky import (FIX_MIN_SATELLITES, NOT_USED, PARTLY_REJECTED, REJECTED, USED, SkyWindow, counts_with_gaps,
+                            few_satellite_windows, masked_sections, satellite_order, satellite_use_by_solver, sky_tracks)
+from ..data.solution import C_LIGHT_MPS, INNOVATION_AXES, INNOVATION_UNITS, SolverOutput
+from ..data.solution import innovation_definition
+from ..nav.signals import moving_mean
 
 REFERENCE_COLOR = "black"
 # One palette for the solvers (Okabe–Ito, colour-blind safe, without red and yellow: rejected measurements are
@@ -188,6 +192,56 @@ def _legend(ax, **kw) -> None:
         ax.legend(fontsize="small", **kw)
 
 
+# ---- the masked sky (tightly coupled solves, the simulator's masked sections) ----------------------------------
+_SKY_COLORS = {"section": "0.45", "few": "#6a3d9a"}
+_SKY_LABELS = {"section": "masked section", "few": f"stretch with < {FIX_MIN_SATELLITES} satellites"}
+_SYSTEM_COLORS = {"G": "#0072B2", "E": "#D55E00", "C": "#009E73", "R": "#CC79A7", "J": "#56B4E9"}
+_SYSTEM_NAMES = {"G": "GPS", "E": "Galileo", "C": "BeiDou", "R": "GLONASS", "J": "QZSS"}
+
+
+def masked_sky_windows(run: Run, outputs: Mapping[str, SolverOutput]) -> list[SkyWindow]:
+    """The simulator's masked sections, then the stretches where the first tightly coupled solver used fewer
+    satellites than a receiver needs for a fix of its own (nothing for a loosely coupled solve of a real run)."""
+    out = list(masked_sections(run))
+    use = satellite_use_by_solver(dict(outputs))
+    if use:
+        out += list(few_satellite_windows(next(iter(use.values()))))
+    return out
+
+
+def _shade_sky(ax, windows: Iterable[SkyWindow], label: bool = False) -> None:
+    """Time axes: the masked sections shaded grey, the few-satellite stretches hatched."""
+    seen = set()
+    for w in windows:
+        lab = (f"{_SKY_LABELS[w.kind]}" if label and w.kind not in seen else None)
+        seen.add(w.kind)
+        if w.kind == "section":
+            ax.axvspan(w.start_s, w.end_s, color=_SKY_COLORS["section"], alpha=0.18, lw=0, label=lab)
+        else:
+            ax.axvspan(w.start_s, w.end_s, facecolor="none", edgecolor=_SKY_COLORS["few"], hatch="///", lw=0,
+                       alpha=0.6, label=lab)
+
+
+def _draw_sky_windows(ax, windows: Iterable[SkyWindow], path: Trajectory, ar) -> None:
+    """The course map: the masked sections as a grey band under the path, the few-satellite stretches dashed
+    purple over it (the path's speed colours show between the dashes)."""
+    seen = set()
+    for w in windows:
+        k = w.contains(path.t_s)
+        if k.sum() < 2:
+            continue
+        a, c = ar(path.pos_n[k])
+        first = w.kind not in seen
+        seen.add(w.kind)
+        if w.kind == "section":
+            keep = "" if w.keep is None else f", {w.keep} satellites kept"
+            ax.plot(a, c, color=_SKY_COLORS["section"], lw=12, alpha=0.35, solid_capstyle="round", zorder=1,
+                    label=f"masked sky (simulated section{keep})" if first else None)
+        else:
+            ax.plot(a, c, color=_SKY_COLORS["few"], lw=2.4, ls=(0, (2.5, 2.5)), zorder=6, solid_capstyle="butt",
+                    label=f"fewer than {FIX_MIN_SATELLITES} satellites used" if first else None)
+
+
 # ---- Fig. 3: course map ----------------------------------------------------------------------------------------
 def fall_line_axes(pos_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(u, r): horizontal unit vectors (N, E) down the course (first to last point of ``pos_n``) and to its
@@ -227,7 +281,11 @@ def course_map(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: int
         m = np.ones(len(path), bool)
     u, r = fall_line_axes(path.pos_n[m])
     ar = lambda ne: (np.asarray(ne)[..., :2] @ u, np.asarray(ne)[..., :2] @ r)
+    sky_windows = masked_sky_windows(run, outputs)
     zooms = list(run.outages[:max_zooms])
+    # then the masked sky (the simulator's sections, else where the solver used few satellites), after the outages
+    zooms += [w for w in sky_windows if w.kind == "section" or not any(v.kind == "section" for v in sky_windows)
+              ][: max_zooms - len(zooms)]
     fig, axes = new_figure(2 if zooms else 1, max(len(zooms), 1), 13.0, 8.6 if zooms else 5.2,
                            bottom=0.6, top=0.55, hspace=0.35, right=0.25)
     if zooms:
@@ -248,6 +306,7 @@ def course_map(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: int
         a, c = ar(path.pos_n[k])
         ax.plot(a, c, color=_OUTAGE_COLOR, lw=8, alpha=0.6, solid_capstyle="round", zorder=1,
                 label="GNSS outage" if i == 0 else None)
+    _draw_sky_windows(ax, sky_windows, path, ar)
     if run.reference is not None:
         k = stride_index(len(run.reference), max_points)
         a, c = ar(run.reference.pos_n[k])
@@ -307,6 +366,7 @@ def course_map(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: int
         z.set_gid(f"zoom{zi + 1}")
         # centred where the path leaves the outage (a forward filter's drift peaks there), wide enough for
         # the largest departure of a solution from the base path inside the outage
+        outage = isinstance(w, OutageWindow)
         base = run.reference if run.reference is not None else path
         inside = w.contains(base.t_s)
         if inside.sum() < 2:
@@ -323,21 +383,32 @@ def course_map(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: int
         half = max(8.0, 4.0 * drift)
         near = (base.t_s >= w.start_s - 2.0) & (base.t_s <= w.end_s + 3.0)
         za, zc = ar(base.pos_n[near])
-        z.plot(za, zc, color=_OUTAGE_COLOR, lw=8, alpha=0.5, solid_capstyle="round")
+        if outage:
+            z.plot(za, zc, color=_OUTAGE_COLOR, lw=8, alpha=0.5, solid_capstyle="round")
+        else:
+            zw = w.contains(base.t_s)
+            z.plot(*ar(base.pos_n[zw]), color=_SKY_COLORS[w.kind], lw=8, alpha=0.5, solid_capstyle="round")
         if run.reference is not None:
             z.plot(za, zc, color=REFERENCE_COLOR, lw=1.0)
         for name, traj in sols.items():
             kk = (traj.t_s >= w.start_s - 2.0) & (traj.t_s <= w.end_s + 3.0)
             ta, tc = ar(traj.pos_n[kk])
             z.plot(ta, tc, lw=1.0, **styles[name])
-        if withheld is not None:
+        if withheld is not None and outage:
             kw = w.contains(run.gnss_withheld.t_s)
             z.plot(wa[kw], wc[kw], **_WITHHELD)
+        if not outage:        # the fixes the receiver still made under the masked sky, and those a gate rejected
+            z.xaxis.set_major_locator(MaxNLocator(nbins=4, steps=[1, 2, 5, 10]))    # 4-digit ticks stay apart
+            kg = (run.gnss.t_s >= w.start_s - 2.0) & (run.gnss.t_s <= w.end_s + 3.0)
+            z.plot(ga[kg & ~rejected], gc[kg & ~rejected], ".", color="0.45", ms=4)
+            z.plot(ga[kg & rejected], gc[kg & rejected], **_REJECTED)
         z.set_xlim(cx - half, cx + half)
         z.set_ylim(cy - half, cy + half)
         z.set_aspect("equal", adjustable="box")
         z.grid(True, lw=0.3)
-        z.set_title(f"end of outage {zi + 1} ({w.start_s:.1f}–{w.end_s:.1f} s), true scale", fontsize="medium", y=1.0)
+        z.set_title(f"end of outage {zi + 1} ({w.start_s:.1f}–{w.end_s:.1f} s), true scale" if outage else
+                    f"end of the {_SKY_LABELS[w.kind]} ({w.start_s:.1f}–{w.end_s:.1f} s), true scale",
+                    fontsize="medium", y=1.0)
         z.set_xlabel("down [m]")
     return fig
 
@@ -407,8 +478,7 @@ def innovations_figure(run: Run, outputs: Mapping[str, SolverOutput], kind: str,
                        sigma_scale: float = SIGMA_SCALE) -> Figure:
     """Innovations (filters) or post-fit residuals (smoothers) of one measurement kind per axis, every solver
     that reports them, with ±``sigma_scale``·σ where σ is what each family reports (the legend says which:
-    :func:`~skinav_graph.solution.innovation_definition`); rejected measurements marked (the paper's Figs. 4–5)."""
-    from ..solution import innovation_definition
+    :func:`~skinav_graph.data.solution.innovation_definition`); rejected measurements marked (the paper's Figs. 4–5)."""
     have = {s: o.innovations_of(kind) for s, o in outputs.items() if o.innovations_of(kind) is not None}
     have = {s: inn for s, inn in have.items() if len(inn)}
     if not have:
@@ -510,11 +580,262 @@ def attitude_figure(run: Run, outputs: Mapping[str, SolverOutput], *, max_points
     return fig
 
 
+# ---- raw GNSS, tightly coupled: satellites, sky, residuals per satellite, receiver clock ------------------------
+def _positions_at(traj: Trajectory, t_s: np.ndarray) -> np.ndarray:
+    """(len(t_s), 3) positions of ``traj`` interpolated at ``t_s`` (held at its ends)."""
+    return np.column_stack([np.interp(t_s, traj.t_s, traj.pos_n[:, i]) for i in range(3)])
+
+
+def _raw_use(outputs: Mapping[str, SolverOutput]) -> dict:
+    use = satellite_use_by_solver(dict(outputs))
+    if not use:
+        raise DataError("no solver reports raw GNSS (pseudorange, range rate) innovations: not tightly coupled")
+    return use
+
+
+def satellites_figure(run: Run, outputs: Mapping[str, SolverOutput], *, max_points: int = 2000) -> Figure:
+    """Satellites used along the course: above, the course map (rotated to the fall line as :func:`course_map`)
+    coloured by the number of satellites the first tightly coupled solver used at each raw GNSS epoch; below,
+    that number against time for every tightly coupled solver with the satellites it rejected, the masked sky
+    shaded and the four a receiver needs for its own fix marked. Axes ids ``satellites_map``, ``satellites``."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import BoundaryNorm
+    use = _raw_use(outputs)
+    first_solver = next(iter(use))
+    path = outputs[first_solver].trajectory
+    windows = masked_sky_windows(run, outputs)
+    fig, axes = new_figure(2, 1, 13.0, 8.2, bottom=0.6, top=0.75, hspace=0.38, right=0.25)
+    ax = axes[0, 0]
+    ax.set_gid("satellites_map")
+    m = motion_mask(run, path.t_s)
+    if m.sum() < 2:
+        m = np.ones(len(path), bool)
+    u, r = fall_line_axes(path.pos_n[m])
+    ar = lambda ne: (np.asarray(ne)[..., :2] @ u, np.asarray(ne)[..., :2] @ r)
+    t, used, _ = counts_with_gaps(use[first_solver])
+    k = np.flatnonzero(m)
+    k = k[stride_index(len(k), max_points)]
+    a, c = ar(path.pos_n[k])
+    # each path segment takes the count of the last epoch at or before it (what the solver had there)
+    j = np.clip(np.searchsorted(t, path.t_s[k], side="right") - 1, 0, len(t) - 1)
+    n_seg = used[j][:-1]
+    top = max(int(used.max()), FIX_MIN_SATELLITES + 1)
+    bounds = np.arange(-0.5, top + 1.0)
+    cmap = "cividis"
+    seg = np.stack([np.column_stack([a[:-1], c[:-1]]), np.column_stack([a[1:], c[1:]])], axis=1)
+    lc = LineCollection(seg, array=n_seg, cmap=cmap, norm=BoundaryNorm(bounds, 256), lw=3.2, zorder=5)
+    ax.add_collection(lc)
+    cb = fig.colorbar(lc, ax=ax, pad=0.01, fraction=0.03)
+    cb.set_label("satellites used")
+    cb.locator = MaxNLocator(nbins=6, integer=True)
+    cb.update_ticks()
+    _draw_sky_windows(ax, windows, path, ar)
+    if run.gates is not None and len(run.gates):
+        ga, gc = ar(run.gates.pos_n)
+        ax.plot(ga, gc, zorder=8, **_GATE)
+    ax.plot(a[:1], c[:1], "o", mfc="white", mec="black", ms=9, mew=1.5, zorder=9)
+    ax.plot(a[-1:], c[-1:], "s", color="black", ms=8, zorder=9)
+    ax.set_xlim(*_limits([a], 0.04))
+    ax.set_ylim(*_limits([c], 0.12, min_span=10.0))
+    ax.set_xlabel("down the fall line [m]")
+    ax.set_ylabel("across [m] (right +)")
+    ax.grid(True, lw=0.3)
+    ax.set_title(f"satellites {first_solver} used along the course (start: circle, finish: square)", y=1.0)
+    _legend(ax, loc="best")
+    ax = axes[1, 0]
+    ax.set_gid("satellites")
+    styles = solution_styles(use)
+    for solver, us in use.items():
+        tt, uu, rr_ = counts_with_gaps(us)
+        ax.step(tt, uu, where="post", lw=1.4, label=f"{solver}: used", **styles[solver])
+        if rr_.any():       # a step area, and a × on each epoch: one rejection in a long run stays visible
+            ax.fill_between(tt, 0, rr_, step="post", color="black", alpha=0.6, lw=0)
+            ax.plot(tt[rr_ > 0], rr_[rr_ > 0], label=f"{solver}: satellites rejected (every measurement)",
+                    **dict(_REJECTED, ms=5, mew=1.2))
+    ax.axhline(FIX_MIN_SATELLITES, color="0.3", lw=0.8, ls=":",
+               label=f"{FIX_MIN_SATELLITES}: the fewest for a receiver's own fix")
+    _shade_sky(ax, windows, label=True)
+    _shade_outages(ax, run.outages, label=True)
+    ax.set_ylim(0, top + 1.5)
+    ax.set_ylabel("satellites")
+    ax.set_xlabel("time [s]")
+    ax.grid(True, lw=0.3)
+    _legend(ax, loc="lower left", ncol=3)
+    fig.suptitle(f"{run.name}: satellites used per raw GNSS epoch (tightly coupled)")
+    return fig
+
+
+def sky_figure(run: Run, outputs: Mapping[str, SolverOutput]) -> Figure:
+    """The sky plot of the run's raw observations (zenith at the centre, north up, azimuth clockwise), each
+    satellite's track in its constellation's colour where the first tightly coupled solver used it, grey where
+    it did not (below a mask, or an epoch left out), black × where it rejected it; beside it, per satellite, the
+    epochs used, rejected and not used."""
+    use = satellite_use_by_solver(dict(outputs))
+    solver = next(iter(use)) if use else None
+    tracks = sky_tracks(run, use.get(solver) if use else None)
+    if tracks is None:
+        raise DataError("the run has no raw GNSS observations (azimuth and elevation of the satellites)")
+    fig = Figure(figsize=(13.0, 7.2))
+    fig.subplots_adjust(left=0.04, right=0.97, bottom=0.14, top=0.88, wspace=0.25)
+    gs = fig.add_gridspec(1, 2, width_ratios=[1.25, 1.0])
+    ax = fig.add_subplot(gs[0, 0], projection="polar")
+    ax.set_gid("sky")
+    ax.set_theta_zero_location("N")
+    ax.set_theta_direction(-1)
+    sats = tracks.satellites
+    for sat in sats:
+        k = np.flatnonzero(tracks.sat == sat)
+        th, rad, st = np.radians(tracks.azimuth_deg[k]), 90.0 - tracks.elevation_deg[k], tracks.status[k]
+        col = _SYSTEM_COLORS.get(sat[0], "0.3")
+        th_b, rad_b = _break_gaps(tracks.t_s[k], th, rad)[1:]
+        ax.plot(th_b, rad_b, color="0.8", lw=0.8, zorder=1)
+        ok = (st == USED) | (st == PARTLY_REJECTED)
+        ax.plot(th[ok], rad[ok], ".", color=col, ms=3.5, zorder=3)
+        ax.plot(th[st == NOT_USED], rad[st == NOT_USED], ".", color="0.7", ms=2.5, zorder=2)
+        if (st == REJECTED).any():
+            ax.plot(th[st == REJECTED], rad[st == REJECTED], zorder=5, **dict(_REJECTED, ms=5, mew=1.2))
+        if (st == PARTLY_REJECTED).any():
+            ax.plot(th[st == PARTLY_REJECTED], rad[st == PARTLY_REJECTED], zorder=5,
+                    **dict(_REJECTED, marker="+", ms=6, mew=1.2))
+        ax.annotate(sat, (th[-1], rad[-1]), xytext=(3, 3), textcoords="offset points", fontsize=7, color=col,
+                    fontweight="bold", zorder=6)
+    ax.set_ylim(0, 90)
+    ax.set_yticks([0, 30, 60, 90])
+    ax.set_yticklabels(["90°", "60°", "30°", "0°"], fontsize=7)
+    ax.set_xticks(np.radians([0, 90, 180, 270]))
+    ax.set_xticklabels(["N", "E", "S", "W"])
+    ax.grid(True, lw=0.4)
+    from matplotlib.lines import Line2D
+    handles = [Line2D([], [], ls="none", marker="o", ms=5, color=_SYSTEM_COLORS[x], label=f"{_SYSTEM_NAMES[x]}: used")
+               for x in _SYSTEM_NAMES if any(s_[0] == x for s_ in sats)]
+    handles += [Line2D([], [], ls="none", marker="o", ms=4, color="0.7", label="not used"),
+                Line2D([], [], label="rejected", **dict(_REJECTED, ms=5, mew=1.2)),
+                Line2D([], [], label="one measurement rejected", **dict(_REJECTED, marker="+", ms=6, mew=1.2))]
+    ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(-0.08, -0.1), fontsize="small")
+    ax.set_title("sky plot (centre: zenith; rings: elevation)", y=1.06, fontsize="medium")
+    bx = fig.add_subplot(gs[0, 1])
+    bx.set_gid("satellite_use")
+    y = np.arange(len(sats))[::-1]
+    count = lambda x, code: int(((tracks.sat == x) & (tracks.status == code)).sum())
+    n_used = np.array([count(x, USED) + count(x, PARTLY_REJECTED) for x in sats])
+    n_rej = np.array([count(x, REJECTED) for x in sats])
+    n_not = np.array([count(x, NOT_USED) for x in sats])
+    bx.barh(y, n_used, color=[_SYSTEM_COLORS.get(x[0], "0.3") for x in sats], height=0.75, label="used")
+    bx.barh(y, n_rej, left=n_used, color="black", height=0.75, label="rejected (every measurement)")
+    bx.barh(y, n_not, left=n_used + n_rej, color="0.8", height=0.75, label="not used")
+    counts = use[solver].counts if use else {}
+    short = {"pseudorange": "PR", "range_rate": "RR"}
+    for yi, x, total in zip(y, sats, n_used + n_rej + n_not):     # the measurements rejected, per kind
+        rej = [f"{short.get(k, k)} {c['rejected']}" for k, c in counts.get(x, {}).items() if c["rejected"]]
+        if rej:
+            bx.annotate("rejected " + ", ".join(rej), (total, yi), xytext=(3, 0), textcoords="offset points",
+                        va="center", fontsize=7)
+    bx.set_xlim(0, 1.3 * max(int((n_used + n_rej + n_not).max()), 1))
+    bx.set_yticks(y)
+    bx.set_yticklabels(sats, fontsize=7)
+    bx.set_xlabel("raw GNSS epochs")
+    bx.grid(True, axis="x", lw=0.3)
+    bx.set_title(f"per satellite: epochs {solver} used, rejected, not used" if solver else
+                 "per satellite: epochs observed", fontsize="medium", y=1.0)
+    _legend(bx, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3)
+    fig.suptitle(f"{run.name}: the satellites across the sky and what {solver or 'the solver'} did with them")
+    return fig
+
+
+def satellite_residuals_figure(run: Run, outputs: Mapping[str, SolverOutput], solver: str | None = None) -> Figure:
+    """Per satellite (rows, by constellation) against time: the raw GNSS residuals of one tightly coupled solver
+    (default: the first) as residual/σ in colour (σ its own definition: a filter's √S, a smoother's σ_meas),
+    rejected ones as black ×, pseudorange and range rate side by side; a satellite's gap is an epoch it was not
+    used (not tracked, masked, below the elevation mask). Axes ids ``residuals_<kind>``."""
+    from matplotlib.colors import TwoSlopeNorm
+    use = _raw_use(outputs)
+    solver = solver or next(iter(use))
+    out = outputs[solver]
+    kinds = [inn for inn in out.innovations if inn.kind in ("pseudorange", "range_rate") and inn.label is not None
+             and len(inn)]
+    sats = sorted(use[solver].satellites, key=satellite_order)
+    row = {x: i for i, x in enumerate(sats[::-1])}
+    windows = masked_sky_windows(run, outputs)
+    fig, axes = new_figure(1, len(kinds), 13.0, max(3.2, 0.2 * len(sats) + 1.6), sharex=True, left=0.6,
+                           right=1.1, wspace=0.12)
+    what, sig = innovation_definition(solver)
+    norm = TwoSlopeNorm(vmin=-SIGMA_SCALE, vcenter=0.0, vmax=SIGMA_SCALE)
+    sc = None
+    titles = {"pseudorange": "pseudorange", "range_rate": "range rate (Doppler)"}
+    for ax, inn in zip(axes[0], kinds):
+        ax.set_gid(f"residuals_{inn.kind}")
+        yy = np.array([row[str(x)] for x in inn.label])
+        z = inn.residual[:, 0] / np.where(inn.sigma[:, 0] > 0, inn.sigma[:, 0], np.nan)
+        acc = inn.accepted
+        sc = ax.scatter(inn.t_s[acc], yy[acc], c=np.clip(z[acc], -SIGMA_SCALE, SIGMA_SCALE), cmap="PuOr_r",
+                        norm=norm, marker="s", s=9, lw=0)
+        if (~acc).any():
+            ax.plot(inn.t_s[~acc], yy[~acc], **dict(_REJECTED, ms=6))
+        _shade_sky(ax, windows)
+        _shade_outages(ax, run.outages)
+        ax.set_yticks(np.arange(len(sats)))
+        ax.set_yticklabels(sats[::-1], fontsize=7)
+        ax.set_ylim(-0.7, len(sats) - 0.3)
+        ax.set_xlabel("time [s]")
+        ax.grid(True, axis="x", lw=0.3)
+        n_rej = int((~acc).sum())
+        ax.set_title(f"{titles[inn.kind]}: {len(inn)} {what}s, {n_rej} rejected", fontsize="medium", y=1.0)
+    if sc is not None:
+        cb = fig.colorbar(sc, ax=list(axes[0]), pad=0.01, fraction=0.03, extend="both")
+        cb.set_label(f"residual / {sig}")
+    fig.suptitle(f"{run.name}: {solver}'s raw GNSS residuals per satellite (colour: residual/{sig}, clipped at "
+                 f"±{SIGMA_SCALE:g}; rejected: black ×; masked sky shaded)")
+    return fig
+
+
+def clock_figure(run: Run, outputs: Mapping[str, SolverOutput], *, sigma_scale: float = SIGMA_SCALE) -> Figure:
+    """The receiver clock every tightly coupled solver estimated (:class:`~skinav_graph.data.solution.ReceiverClock`):
+    the bias (m; µs on the right), the bias less its straight line (the clock's wander) with ±3σ, and the drift
+    with ±3σ (m/s; ns/s on the right); clock jumps taken out as dotted lines."""
+    clocks = {n: o.clock for n, o in outputs.items() if o.clock is not None and len(o.clock.t_s)}
+    if not clocks:
+        raise DataError("no solver reports a receiver clock (not tightly coupled)")
+    styles = solution_styles(clocks)
+    c = C_LIGHT_MPS
+    fig, axes = new_figure(3, 1, 12.0, 8.0, sharex=True, right=0.9)
+    # a u-blox keeps its clock within a millisecond: hundreds of km of bias, read in km
+    km = max(float(np.max(np.abs(ck.bias_m))) for ck in clocks.values()) > 1e4
+    b_scale = 1e-3 if km else 1.0
+    for name, ck in clocks.items():
+        st = styles[name]
+        t = ck.t_s
+        axes[0, 0].plot(t, ck.bias_m * b_scale, lw=1.2, label=name, **st)
+        line = np.polyval(np.polyfit(t, ck.bias_m, 1), t) if len(t) > 1 else ck.bias_m
+        w = ck.bias_m - line
+        axes[1, 0].fill_between(t, w - sigma_scale * ck.bias_sigma_m, w + sigma_scale * ck.bias_sigma_m,
+                                color=st["color"], alpha=0.15, lw=0, label=f"{name} ±{sigma_scale:g}σ")
+        axes[1, 0].plot(t, w, lw=1.0, **st)
+        axes[2, 0].fill_between(t, ck.drift_mps - sigma_scale * ck.drift_sigma_mps,
+                                ck.drift_mps + sigma_scale * ck.drift_sigma_mps, color=st["color"], alpha=0.15, lw=0)
+        axes[2, 0].plot(t, ck.drift_mps, lw=1.0, **st)
+        for tj, step in ck.jumps:
+            for ax in axes[:, 0]:
+                ax.axvline(tj, color="0.3", lw=0.8, ls=":")
+            axes[0, 0].annotate(f"jump {step / c * 1e6:+.0f} µs", (tj, 1.0), xycoords=("data", "axes fraction"),
+                                xytext=(2, -10), textcoords="offset points", fontsize=7)
+    for ax, lab in zip(axes[:, 0], ("bias [km]" if km else "bias [m]", "bias − straight line [m]", "drift [m/s]")):
+        ax.set_ylabel(lab)
+        ax.grid(True, lw=0.3)
+        _shade_sky(ax, masked_sky_windows(run, outputs))
+    for ax, scale, unit in ((axes[0, 0], 1e6 / c / b_scale, "µs"), (axes[2, 0], 1e9 / c, "ns/s")):
+        sec = ax.secondary_yaxis("right", functions=(lambda v, s=scale: v * s, lambda v, s=scale: v / s))
+        sec.set_ylabel(f"[{unit}]")
+    axes[-1, 0].set_xlabel("time [s]")
+    _legend(axes[0, 0], loc="best")
+    _legend(axes[1, 0], loc="best")
+    fig.suptitle(f"{run.name}: receiver clock (bias c·Δt, drift c·dΔt/dt) with ±{sigma_scale:g}σ")
+    return fig
+
+
 # ---- Fig. 9: static gyro ---------------------------------------------------------------------------------------
 def moving_average(y: np.ndarray, size: int) -> np.ndarray:
     """Centred moving average along axis 0, a low-pass filter; the edges mirror the data (repeating the last
     noisy sample instead would pull the ends towards it)."""
-    from ..signals import moving_mean
     return moving_mean(y, max(int(size), 1), axis=0, mode="reflect")
 
 
@@ -697,11 +1018,13 @@ def speed_figure(run: Run, outputs: Mapping[str, SolverOutput], *, splits: Mappi
 
 
 def points_errors_figure(run: Run, point_evaluations: Mapping[str, PointEvaluation], *,
-                         sigma_scale: float = SIGMA_SCALE) -> Figure:
-    """A real run's accuracy evidence: the position errors (solution − withheld GNSS fix, through the lever
-    arm) of every solution against time, E, N, h, with ±``sigma_scale``·σ of each solution, outages shaded."""
+                         sigma_scale: float = SIGMA_SCALE, points: str = "the withheld GNSS fixes (in the outages)"
+                         ) -> Figure:
+    """A real run's accuracy evidence: the position errors (solution − reference point: a withheld GNSS fix or
+    a reference position, through the lever arm) of every solution against time, E, N, h, with
+    ±``sigma_scale``·σ of each solution, outages shaded. ``points`` names them in the title."""
     if not point_evaluations:
-        raise DataError("no solution was scored on withheld GNSS fixes")
+        raise DataError(f"no solution was scored on {points}")
     styles = solution_styles(point_evaluations)
     fig, axes = new_figure(3, 1, 12.0, 7.0, sharex=True)
     for a, lab in enumerate(("E", "N", "h")):
@@ -721,11 +1044,12 @@ def points_errors_figure(run: Run, point_evaluations: Mapping[str, PointEvaluati
         ax.grid(True, lw=0.3)
     axes[-1, 0].set_xlabel("time [s]")
     _legend(axes[0, 0], loc="upper right", ncol=3)
-    fig.suptitle(f"{run.name}: position errors on the GNSS fixes withheld in the outages, ±{sigma_scale:g}σ")
+    fig.suptitle(f"{run.name}: position errors on {points}, ±{sigma_scale:g}σ")
     return fig
 
 
-__all__ = ["course_map", "error_curves", "outage_errors", "innovations_figure", "attitude_figure",
+__all__ = ["course_map", "satellites_figure", "sky_figure", "satellite_residuals_figure", "clock_figure",
+           "masked_sky_windows", "error_curves", "outage_errors", "innovations_figure", "attitude_figure",
            "static_gyro_figure", "bias_figure", "speed_figure", "points_errors_figure", "gnss_course_deg",
            "rejected_fix_mask", "solution_styles", "all_solutions", "stride_index", "envelope_index", "bucket_max",
            "moving_average", "motion_mask", "new_figure"]

@@ -22,13 +22,17 @@ from typing import Mapping
 import numpy as np
 
 from .. import __version__
-from ..data import Run
-from ..errors import DataError
+from ..data.samples import Run
+from ..core.errors import DataError
 from ..evaluate import (ERROR_KEYS, ERROR_UNITS, CourseAnalysis, Evaluation, GateSplits, PhaseTable, TurnSettings,
-                        analyse_run, evaluate_points, evaluate_solutions, evaluation_options, gate_splits)
-from ..solution import SolverOutput
+                        analyse_run, evaluate_points, evaluate_solutions, evaluation_options, gate_splits,
+                        point_reference)
+from ..data.solution import SolverOutput
 from . import figures as F
 from .document import Document, flatten, fmt, fmt_value
+from ..evaluate.turns import QUANTITIES, phase_errors
+from ..evaluate.sky import FIX_MIN_SATELLITES, masked_sections, satellite_order, satellite_use_by_solver
+from ..data.solution import C_LIGHT_MPS, innovation_definition
 
 FIGURE_DIR = "report_figures"
 _HEAD = {"e": "E", "n": "N", "h": "h", "ve": "vE", "vn": "vN", "vd": "vD", "roll": "roll", "pitch": "pitch",
@@ -109,6 +113,14 @@ def run_summary_rows(run: Run, outputs: Mapping[str, SolverOutput]) -> list[list
             vmax = float(np.max(np.linalg.norm(traj.vel_n[m], axis=1)))
             rows.append(["course", f"{dist:.0f} m, drop {traj.pos_n[m][-1, 2] - traj.pos_n[m][0, 2]:.0f} m, top speed "
                                    f"{vmax * 3.6:.1f} km/h ({'reference' if traj is run.reference else 'solution'})"])
+    if run.gnss_raw is not None and len(run.gnss_raw):
+        rows.append(["raw GNSS", raw_observations_text(run)])
+    sections = masked_sections(run)
+    if sections:
+        rows.append(["masked sky (simulated)", "; ".join(
+            f"{w.start_s:.1f}–{w.end_s:.1f} s ({w.duration_s:g} s, "
+            + ("all satellites the mask leaves" if w.keep is None else f"{w.keep} satellites kept") + ")"
+            for w in sections)])
     rows.append(["GNSS outages", "; ".join(f"{w.start_s:.1f}–{w.end_s:.1f} s ({w.duration_s:g} s)" for w in run.outages)
                  if run.outages else "none"])
     rows.append(["origin", f"{run.frame.lat0_deg:.7f}°, {run.frame.lon0_deg:.7f}°, {run.frame.h0_m:.2f} m"
@@ -118,6 +130,18 @@ def run_summary_rows(run: Run, outputs: Mapping[str, SolverOutput]) -> list[list
         if key in run.metadata:
             rows.append([key, fmt_value(run.metadata[key])])
     return rows
+
+
+def raw_observations_text(run: Run) -> str:
+    """The run's raw GNSS observations in one line: rows, epochs and rate, satellites and signals per
+    constellation, rows flagged as slips."""
+    obs = run.gnss_raw
+    t_ep = obs.epochs()[0]
+    sats = sorted(set(obs.sat.tolist()), key=satellite_order)
+    per = ", ".join(f"{F._SYSTEM_NAMES.get(x, x)} {sum(1 for v in sats if v[0] == x)} ({'/'.join(codes)})"
+                    for x, codes in obs.signal_counts().items())
+    return (f"{len(obs)} signal rows in {len(t_ep)} epochs ({_rate(t_ep):.2f} Hz); {len(sats)} satellites: {per}; "
+            f"{int(obs.slip.sum())} rows flagged as slips")
 
 
 _QUALITY = {1: "fix", 2: "float", 3: "sbas", 4: "dgps", 5: "single", 6: "ppp"}
@@ -135,7 +159,7 @@ def solver_rows(outputs: Mapping[str, SolverOutput]) -> list[list[str]]:
 
 
 def calibration_rows(outputs: Mapping[str, SolverOutput]) -> list[list[str]]:
-    """The calibration each solver estimated (:class:`skinav_graph.solution.Calibration`), value ± 1-sigma;
+    """The calibration each solver estimated (:class:`skinav_graph.data.solution.Calibration`), value ± 1-sigma;
     no rows when none estimated anything."""
     def pm(v, s, scale=1.0, digits=2):
         return "–" if v is None else f"{fmt(scale * v, digits)} ± {fmt(scale * s, digits)}"
@@ -252,7 +276,6 @@ def coach_summary_rows(run: Run, course: CourseAnalysis, solution: str) -> list[
 
 def course_error_rows(course: CourseAnalysis, truth: CourseAnalysis) -> list[list[str]]:
     """Per quantity: RMS of (solution − reference) over the paired turns and sectors, and RMS(error/σ)."""
-    from ..evaluate.turns import QUANTITIES, phase_errors
     parts = [phase_errors(course.turns, truth.turns)]
     if course.sections is not None and truth.sections is not None:
         parts.append(phase_errors(course.sections, truth.sections))
@@ -279,9 +302,11 @@ def solver_statistics(out: SolverOutput) -> list[tuple[str, str]]:
 # ---- the report -----------------------------------------------------------------------------------------------
 def build_report(run: Run, outputs: Mapping[str, SolverOutput], metrics: dict, *,
                  evaluations: Mapping[str, Evaluation] | None = None, course: CourseAnalysis | None = None,
-                 turn_settings: TurnSettings | None = None, points_max_quality: int = 1) -> Document:
+                 turn_settings: TurnSettings | None = None, points_max_quality: int = 1,
+                 failures: Mapping[str, str] | None = None) -> Document:
     """The report document (figures rendered to PNG bytes). ``course`` is the turn analysis of the first
-    solver's final solution (computed with ``turn_settings`` when not given)."""
+    solver's final solution (computed with ``turn_settings`` when not given); ``failures`` ({solver: reason})
+    the solvers that stopped without a solution."""
     if evaluations is None:       # reproduce what metrics.json scored, solution by solution
         evaluations = {}
         for name, traj in F.all_solutions(outputs).items():
@@ -299,7 +324,7 @@ def build_report(run: Run, outputs: Mapping[str, SolverOutput], metrics: dict, *
     doc = Document(f"skinav_graph report: {run.name}")
     doc.meta(f"skinav_graph {__version__}. Speeds are 3-D (along the path, |v|) unless called ground speed; "
              "± values are 1-sigma from the solution's covariance, bands in the figures ±3σ.")
-    quality_section(doc, outputs)
+    quality_section(doc, outputs, failures)
     # ---- for the coach
     if course is not None:
         doc.heading("The run")
@@ -358,6 +383,7 @@ def build_report(run: Run, outputs: Mapping[str, SolverOutput], metrics: dict, *
         doc.note("No reference trajectory and no withheld GNSS fixes: no errors, NEES or error curves. The report "
                  "shows what the run has: paths, innovations, attitude, biases and course views.")
     _engineer_figures(doc, run, outputs, evaluations, point_ref, points_max_quality)
+    raw_gnss_section(doc, run, outputs)
     stats = [(name, solver_statistics(out)) for name, out in outputs.items()]
     if any(rows for _, rows in stats):
         doc.details("Solver internals (statistics each solver reports)")
@@ -369,10 +395,14 @@ def build_report(run: Run, outputs: Mapping[str, SolverOutput], metrics: dict, *
     return doc
 
 
-def quality_section(doc: Document, outputs: Mapping[str, SolverOutput]) -> None:
-    """The quality verdict of every solution (:mod:`skinav_graph.quality`), first of all: a failed one as an
-    alert no reader can miss."""
+def quality_section(doc: Document, outputs: Mapping[str, SolverOutput], failures: Mapping[str, str] | None = None
+                    ) -> None:
+    """The quality verdict of every solution (:mod:`skinav_graph.solvers.quality`), first of all: a failed one as an
+    alert no reader can miss; a solver that stopped (``failures``) as failed with its reason."""
     rows = []
+    for name, reason in (failures or {}).items():
+        doc.alert(f"{name}: FAILED — no solution ({reason}). The other solvers' solutions are shown.")
+        rows.append([name, "failed", f"no solution: {reason}"])
     for name, out in outputs.items():
         q = out.quality
         if q is None:
@@ -389,7 +419,7 @@ def quality_section(doc: Document, outputs: Mapping[str, SolverOutput]) -> None:
 
 
 def imu_timing_section(doc: Document, run: Run) -> None:
-    """IMU timing faults (gaps, rate mismatch) of :attr:`Run.imu_timing` and what the solvers did about each
+    """IMU timing faults (gaps, rate mismatch) of :attr:`.Run.imu_timing` and what the solvers did about each
     gap: a self-contained block."""
     tm = run.imu_timing
     if tm is None or tm.ok:
@@ -425,7 +455,7 @@ def imu_timing_section(doc: Document, run: Run) -> None:
 
 
 def imu_saturation_section(doc: Document, run: Run) -> None:
-    """Saturated IMU samples of :attr:`Run.imu_saturation` and their treatment: a self-contained block."""
+    """Saturated IMU samples of :attr:`.Run.imu_saturation` and their treatment: a self-contained block."""
     sat = run.imu_saturation
     if sat is None or (sat.ok and not sat.notes):
         return
@@ -457,7 +487,15 @@ def _coach_figures_and_tables(doc: Document, run: Run, outputs, course: CourseAn
                    "stretched (free aspect). Colour: 3-D speed of the final solution; gates as triangles, start "
                    "(circle) and finish (square); GNSS fixes used (grey dots), rejected by a solver's gate "
                    "(black ×) and withheld in outages (circles)"
-                   + ("; below, each outage at true scale with every solution." if run.outages else "."))
+                   + ("; below, each outage at true scale with every solution." if run.outages else ".")
+                   + _masked_sky_caption(run, outputs))
+        if satellite_use_by_solver(dict(outputs)):
+            doc.figure("satellites", F.satellites_figure(run, outputs),
+                       "How many satellites the tightly coupled solution used, along the course (above) and against "
+                       f"time (below): a receiver makes no position of its own from fewer than {FIX_MIN_SATELLITES}, "
+                       "the tightly coupled solution still uses each one. A satellite counts as used at an epoch when "
+                       "one of its measurements (pseudorange, range rate) was accepted; rejected (black ×) when "
+                       "every one was rejected." + (" Grey: the masked sky." if masked_sections(run) else ""))
     if course is not None and course.sections is not None:
         doc.heading("Sectors (gate to gate)")
         doc.table(*phase_rows(course.sections, _SECTION_COLUMNS, with_start=False),
@@ -494,8 +532,128 @@ def _coach_figures_and_tables(doc: Document, run: Run, outputs, course: CourseAn
                                             else "; other solutions as difference to the first."))
 
 
+def _masked_sky_caption(run: Run, outputs) -> str:
+    """What the course map shows of the masked sky ("" when nothing: the loosely coupled report is unchanged)."""
+    windows = F.masked_sky_windows(run, outputs)
+    if not windows:
+        return ""
+    kinds = {w.kind for w in windows}
+    parts = []
+    if "section" in kinds:
+        parts.append("the simulator's masked sky (a forest or gully section where the receiver keeps only a few "
+                     "satellites) as a wide grey band")
+    if "few" in kinds:
+        parts.append(f"the stretches where the tightly coupled solution used fewer than {FIX_MIN_SATELLITES} "
+                     "satellites dashed purple")
+    zoomed = "section" if "section" in kinds else "few"
+    return (" Masked sky: " + " and ".join(parts) + f"; the end of each {F._SKY_LABELS[zoomed]} is zoomed below "
+            "(after the outages) with the fixes the receiver still made there.")
+
+
+def satellite_rows(outputs: Mapping[str, SolverOutput]) -> tuple[list[str], list[list[str]]]:
+    """Per satellite (rows, by constellation) and tightly coupled solver: epochs used, pseudoranges and range rates
+    rejected of those it had, and the RMS of residual/σ of the accepted ones (1 for honest filter innovations)."""
+    use = satellite_use_by_solver(dict(outputs))
+    sats = sorted({x for u in use.values() for x in u.satellites}, key=satellite_order)
+    headers = ["satellite"]
+    for solver in use:
+        pre = f"{solver}: " if len(use) > 1 else ""
+        headers += [f"{pre}epochs used", f"{pre}PR rejected", f"{pre}RR rejected", f"{pre}RMS PR/σ", f"{pre}RMS RR/σ"]
+    rows = []
+    stats = {}
+    for solver in use:
+        for inn in outputs[solver].innovations:
+            if inn.label is None or inn.kind not in ("pseudorange", "range_rate"):
+                continue
+            z = inn.residual[:, 0] / np.where(inn.sigma[:, 0] > 0, inn.sigma[:, 0], np.nan)
+            for x in np.unique(inn.label):
+                m = (inn.label == x) & inn.accepted & np.isfinite(z)
+                stats[(solver, inn.kind, str(x))] = float(np.sqrt(np.mean(z[m] ** 2))) if m.any() else None
+    for x in sats:
+        r = [x]
+        for solver, u in use.items():
+            c = u.counts.get(x, {})
+            cell = lambda k: (f"{c[k]['rejected']} of {c[k]['used'] + c[k]['rejected']}" if k in c else "–")
+            r += [str(u.epochs_used.get(x, 0)), cell("pseudorange"), cell("range_rate"),
+                  fmt(stats.get((solver, "pseudorange", x)), 2), fmt(stats.get((solver, "range_rate", x)), 2)]
+        rows.append(r)
+    return headers, rows
+
+
+def clock_rows(outputs: Mapping[str, SolverOutput]) -> list[list[str]]:
+    """The receiver clock of each tightly coupled solver (:meth:`.ReceiverClock.summary`), values ± 1-sigma."""
+    rows = []
+    for name, out in outputs.items():
+        ck = out.clock
+        if ck is None or not len(ck.t_s):
+            continue
+        sm = ck.summary()
+        d = sm["drift_mean_mps"]
+        isb = ", ".join(f"{F._SYSTEM_NAMES.get(x, x)} {fmt(v, 2)} ± {fmt(e, 2)}"
+                        for x, (v, e) in sm["inter_system_bias_m"].items()) or "–"
+        jumps = ", ".join(f"{fmt(t, 1)} s: {fmt(v / C_LIGHT_MPS * 1e6, 0)} µs" for t, v in sm["clock_jumps"]) or "none"
+        fo = ("/".join(fmt(v, 2) for v in sm["frame_offset_n_m"]) + " ± "
+              + "/".join(fmt(v, 2) for v in sm["frame_offset_sigma_m"])) if "frame_offset_n_m" in sm else "–"
+        rows.append([name, str(sm["epochs"]), f"{fmt(sm['bias_first_m'], 1)} → {fmt(sm['bias_last_m'], 1)}",
+                     f"{fmt(d, 3)} ({fmt(d / C_LIGHT_MPS * 1e9, 1)} ns/s)", isb, jumps, fo])
+    return rows
+
+
+def raw_gnss_section(doc: Document, run: Run, outputs: Mapping[str, SolverOutput]) -> None:
+    """The tightly coupled solvers' raw GNSS: the sky, the residuals per satellite, the satellite table, the
+    receiver clock (nothing for a loosely coupled solve)."""
+    use = satellite_use_by_solver(dict(outputs))
+    if not use:
+        return
+    doc.heading("Raw GNSS (tightly coupled)")
+    lines = []
+    for name, u in use.items():
+        out = outputs[name]
+        kinds = {inn.kind for inn in out.innovations if inn.label is not None and len(inn)}
+        what = (" The receiver's fixes are used beside the raw measurements, with the offset of their frame from "
+                "the pseudoranges' estimated (clock table)."
+                if out.clock is not None and out.clock.frame_offset_n_m is not None else
+                " The pseudoranges were left out (the fixes are of another frame); the range rates are used."
+                if "pseudorange" not in kinds and out.innovations_of("gnss_pos") is not None else "")
+        lines.append(f"{name}: {u.describe()}.{what}")
+    doc.paragraph(" ".join(lines))
+    try:
+        fig = F.sky_figure(run, outputs)
+    except DataError as err:
+        doc.note(f"Sky plot not drawn: {err}.")
+    else:
+        doc.figure("sky", fig, "The satellites across the sky (azimuth clockwise from north, elevation from the "
+                               "horizon at the rim to the zenith at the centre) over the run, in their "
+                               "constellation's colour where the solver used them, grey where it did not (below "
+                               "the elevation or C/N0 mask, or an epoch left out), black × where it rejected every "
+                               "measurement of the satellite, + where it rejected one; beside it the same per "
+                               "satellite, with the measurements rejected (PR pseudorange, RR range rate).")
+    for name in use:
+        what, sig = innovation_definition(name)
+        doc.figure(f"satellite_residuals_{name}", F.satellite_residuals_figure(run, outputs, name),
+                   f"{name}'s raw GNSS residuals per satellite against time ({what}s, σ = {sig}): colour "
+                   f"residual/σ (white 0, beyond ±{F.SIGMA_SCALE:g} the darkest), rejected as black ×; a gap in a "
+                   "satellite's row is an epoch it was not used; a vertical stripe of one colour across the "
+                   "satellites is an error they share (the receiver clock, the velocity).")
+    headers, rows = satellite_rows(outputs)
+    doc.table(headers, rows, caption="Per satellite: epochs used; pseudoranges (PR) and range rates (RR) rejected "
+                                     "of those the solver had; RMS of residual/σ of the accepted ones (innovations of "
+                                     "a filter: 1 when honest; post-fit residuals of a smoother: below 1).")
+    try:
+        fig = F.clock_figure(run, outputs)
+    except DataError as err:
+        doc.note(f"Receiver clock figure not drawn: {err}.")
+    else:
+        doc.figure("receiver_clock", fig, "The receiver clock estimated with the positions: bias (metres of "
+                                          "range, c·Δt), the bias less its straight line (what a constant drift "
+                                          "does not explain) and the drift, with ±3σ; dotted: clock jumps taken out "
+                                          "of the pseudoranges before solving.")
+        doc.table(["solver", "epochs", "bias first → last [m]", "mean drift [m/s]",
+                   "inter-system bias [m] (against the first system)", "clock jumps", "frame offset N/E/D [m]"],
+                  clock_rows(outputs))
+
+
 def _engineer_figures(doc: Document, run: Run, outputs, evaluations, point_ref, points_max_quality: int) -> None:
-    from ..solution import innovation_definition
     if evaluations:
         doc.figure("errors", F.error_curves(run, evaluations),
                    "Errors against the reference over the motion window with the ±3σ band of each solution "
@@ -505,15 +663,17 @@ def _engineer_figures(doc: Document, run: Run, outputs, evaluations, point_ref, 
             doc.figure("outage_errors", F.outage_errors(run, evaluations),
                        f"Position and attitude errors through the first GNSS outage ({w.duration_s:g} s at "
                        f"{w.start_s:.1f} s), forward and smoothed with ±3σ (attitude: the paper's Figs. 7–8).")
-    elif point_ref and run.gnss_withheld is not None:
-        ref = run.gnss_withheld.select(run.gnss_withheld.quality <= points_max_quality)
-        if len(ref):
-            pos = ref.pos_n(run.frame)
-            pes = {n: evaluate_points(tr, ref.t_s, pos, lever_arm_b_m=run.lever_arm_b_m, windows=run.outages)
-                   for n, tr in F.all_solutions(outputs).items()}
+    elif point_ref and (ref := point_reference(run, points_max_quality)) is not None:
+        pes = {n: evaluate_points(tr, ref.t_s, ref.pos_n, lever_arm_b_m=run.lever_arm_b_m, windows=run.outages)
+               for n, tr in F.all_solutions(outputs).items()}
+        if ref.withheld:
             doc.figure("withheld_fix_errors", F.points_errors_figure(run, pes),
-                       f"Position errors on the {len(ref)} GNSS fixes withheld in the outages (the only accuracy "
+                       f"Position errors on the {len(ref.t_s)} GNSS fixes withheld in the outages (the only accuracy "
                        "evidence of a run without a reference trajectory), with ±3σ of each solution.")
+        else:
+            doc.figure("reference_point_errors", F.points_errors_figure(run, pes, points="the reference positions"),
+                       f"Position errors on the {len(ref.t_s)} reference positions of the motion part (antenna "
+                       "positions; the reference has no attitude), with ±3σ of each solution.")
     kinds = [k for k in ("gnss_pos", "gnss_vel", "mag")          # zero-velocity residuals: in the CSV files
              if any(o.innovations_of(k) is not None and len(o.innovations_of(k)) for o in outputs.values())]
     defs = "; ".join(f"{s}: {a} with σ = {b}" for s, (a, b) in ((s, innovation_definition(s)) for s in outputs))
@@ -541,10 +701,11 @@ def _engineer_figures(doc: Document, run: Run, outputs, evaluations, point_ref, 
 
 def write_report(folder: Path, run: Run, outputs: dict[str, SolverOutput], metrics: dict, *,
                  evaluations: Mapping[str, Evaluation] | None = None, course: CourseAnalysis | None = None,
-                 turn_settings: TurnSettings | None = None, points_max_quality: int = 1) -> None:
+                 turn_settings: TurnSettings | None = None, points_max_quality: int = 1,
+                 failures: Mapping[str, str] | None = None) -> None:
     """Write ``report.html`` (self-contained), ``report.md`` and ``report_figures/*.png`` into ``folder``."""
     build_report(run, outputs, metrics, evaluations=evaluations, course=course, turn_settings=turn_settings,
-                 points_max_quality=points_max_quality).write(Path(folder), "report", FIGURE_DIR)
+                 points_max_quality=points_max_quality, failures=failures).write(Path(folder), "report", FIGURE_DIR)
 
 
 __all__ = ["write_report", "build_report", "compute_splits", "phase_rows", "coach_summary_rows", "course_error_rows",

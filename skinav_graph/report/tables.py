@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..evaluate.metrics import chi2_bounds
+from ..io.jsonout import dumps_json
 
 KEYS = ("e", "n", "h", "ve", "vn", "vd", "roll", "pitch", "heading")
 HEADERS = ("E", "N", "h", "vE", "vN", "vD", "roll", "pitch", "heading")
@@ -161,7 +162,7 @@ def _mean(values) -> float:
 def stress_table(records: list[dict], faults: list[str]) -> dict:
     """{"rule": text, "rows": [...]}: one row per fault (the clean run first) × magnetometer setting × solver.
 
-    A row holds, per group g of :data:`STRESS_GROUPS`, ``g_rms``, ``g_max`` (fault runs), ``g_rms_clean``,
+    A row holds, per group g of ``STRESS_GROUPS``, ``g_rms``, ``g_max`` (fault runs), ``g_rms_clean``,
     ``g_max_clean`` and ``g_rms_ratio``, ``g_max_ratio``; ``nees_mean``, ``nees_bounds`` (95 %), ``max_ratio``,
     ``runs``, ``verdict`` ("pass", "fail", "error") with ``reasons``. Only cells without outage are used.
     """
@@ -169,10 +170,14 @@ def stress_table(records: list[dict], faults: list[str]) -> dict:
     clean = {(r["run"], bool(r["magnetometer"])): r for r in base if is_clean(r)}
     solvers = list(dict.fromkeys(s for r in clean.values() for s in r.get("final", {})))
     rows = []
-    for fault in ["clean"] + [f for f in faults if f != "clean"]:
+    # one clean row per run variant (another sensor grade: the baseline of its own faults, 'fault @variant')
+    variants = list(dict.fromkeys(r.get("variant", "base") for r in clean.values()))
+    groups = [("clean" if v == "base" else f"clean @{v}",
+               lambda r, v=v: is_clean(r) and r.get("variant", "base") == v) for v in variants]
+    groups += [(f, lambda r, f=f: r.get("fault", "clean") == f) for f in faults if f != "clean"]
+    for fault, member in groups:
         for mag in sorted({m for _, m in clean}):
-            runs = [r for r in base if r.get("fault", "clean") == fault and bool(r["magnetometer"]) == mag
-                    and (r["run"], mag) in clean]
+            runs = [r for r in base if member(r) and bool(r["magnetometer"]) == mag and (r["run"], mag) in clean]
             for solver in solvers:
                 pairs = [(r, clean[(r["run"], mag)]) for r in runs]
                 pairs = [(r, c) for r, c in pairs if solver in c.get("final", {})]
@@ -180,7 +185,7 @@ def stress_table(records: list[dict], faults: list[str]) -> dict:
                     continue
                 sol = pairs[0][1]["final"][solver]
                 row = {"fault": fault, "magnetometer": mag, "solver": solver, "solution": sol,
-                       "max_ratio": float(pairs[0][0].get("max_ratio", 1.0 if fault == "clean" else 1.5))}
+                       "max_ratio": float(pairs[0][0].get("max_ratio", 1.0 if _is_clean_row(fault) else 1.5))}
                 failed = [f"{r['run']}: {r['failed'][solver]}" for r, _ in pairs if solver in r.get("failed", {})]
                 ok = [(r["solutions"][sol], c["solutions"][sol]) for r, c in pairs
                       if solver not in r.get("failed", {}) and sol in r["solutions"] and sol in c["solutions"]]
@@ -218,11 +223,16 @@ def stress_table(records: list[dict], faults: list[str]) -> dict:
     return {"rule": STRESS_RULE, "rows": rows}
 
 
+def _is_clean_row(fault: str) -> bool:
+    """A clean row of the stress table: 'clean', or 'clean @variant' for a run variant's."""
+    return fault == "clean" or fault.startswith("clean @")
+
+
 def _stress_cell(row: dict, key: str) -> str:
     v, c, r = row[key], row[f"{key}_clean"], row[f"{key}_ratio"]
     if not np.isfinite(v):
         return "–"
-    return f"{v:.2f} ({c:.2f}) ×{r:.1f}" if row["fault"] != "clean" else f"{v:.2f}"
+    return f"{v:.2f} ({c:.2f}) ×{r:.1f}" if not _is_clean_row(row["fault"]) else f"{v:.2f}"
 
 
 def stress_rows(stress: dict) -> tuple[list[str], list[list[str]]]:
@@ -240,7 +250,7 @@ def stress_rows(stress: dict) -> tuple[list[str], list[list[str]]]:
             cells += [_stress_cell(r, f"{g}_rms"), _stress_cell(r, f"{g}_max")]
         lo, hi = r["nees_bounds"]
         cells.append("–" if not np.isfinite(r["nees_mean"]) else f"{r['nees_mean']:.1f} [{lo:.1f}, {hi:.1f}]")
-        cells.append(f"×{r['max_ratio']:g}" if r["fault"] != "clean" else "")
+        cells.append(f"×{r['max_ratio']:g}" if not _is_clean_row(r["fault"]) else "")
         cells.append(r.get("quality") or "–")
         verdict = r["verdict"] + (f": {'; '.join(r['reasons'])}" if r["reasons"] else "")
         cells.append(verdict.replace("|", "/"))
@@ -251,7 +261,7 @@ def stress_rows(stress: dict) -> tuple[list[str], list[list[str]]]:
 def stress_worst(stress: dict) -> tuple[list[str], list[tuple[str, bool]], np.ndarray, dict]:
     """(faults, columns (solution, magnetometer), worst of the six error ratios (faults × columns, NaN where not
     solved or failed), verdicts {(i, j): "pass"|"fail"|"error"}) of the fault rows."""
-    rows = [r for r in stress["rows"] if r["fault"] != "clean"]
+    rows = [r for r in stress["rows"] if not _is_clean_row(r["fault"])]
     faults = list(dict.fromkeys(r["fault"] for r in rows))
     cols = list(dict.fromkeys((r["solution"], r["magnetometer"]) for r in rows))
     worst = np.full((len(faults), len(cols)), np.nan)
@@ -287,8 +297,8 @@ def stress_markdown(stress: dict) -> str:
              stress_matrix_markdown(stress) + "\n", "Every value:\n",
              "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     lines += ["| " + " | ".join(c) + " |" for c in rows]
-    passed = sum(r["verdict"] == "pass" for r in stress["rows"] if r["fault"] != "clean")
-    total = sum(r["fault"] != "clean" for r in stress["rows"])
+    passed = sum(r["verdict"] == "pass" for r in stress["rows"] if not _is_clean_row(r["fault"]))
+    total = sum(not _is_clean_row(r["fault"]) for r in stress["rows"])
     lines.append(f"\n{passed} of {total} fault cells pass.\n")
     return "\n".join(lines)
 
@@ -310,7 +320,6 @@ def stress_csv(stress: dict) -> str:
 def write_campaign_tables(folder: Path, name: str, tables: dict, records: list[dict], *, wall_s: float) -> None:
     """tables.md, tables.csv, tables.json and records.json (every cell's metrics) into ``folder``; stress.csv with
     a fault axis."""
-    from ..pipeline import dumps_json
     folder = Path(folder)
     faults = {r.get("fault", "clean") for r in records} - {"clean"}
     md = (f"# Campaign {name}\n\n{len(records)} cells ({sum(len(r['final']) for r in records)} solves), "

@@ -5,8 +5,11 @@
 
 Modules: :mod:`.course` (scenario geometry and motion design), :mod:`.truth` (quintic-spline truth, exact
 IMU increments), :mod:`.imu`, :mod:`.magnetometer`, :mod:`.gnss` (sensor error synthesis) and
-:mod:`.simulate` (settings, random streams, assembly of the :class:`~skinav_graph.data.Run`).
+:mod:`.simulate` (settings, random streams, assembly of the :class:`~skinav_graph.data.samples.Run`).
 """
-from .simulate import SCENARIOS, OriginSettings, SimulationSettings, build_truth, simulate
+from .raw_gnss import RawGnssSettings
+from .sky import SkySettings
+from .simulate import SCENARIOS, OriginSettings, SimulationSettings, build_truth, simulate, simulate_with_raw_truth
 
-__all__ = ["simulate", "build_truth", "SimulationSettings", "OriginSettings", "SCENARIOS"]
+__all__ = ["simulate", "simulate_with_raw_truth", "build_truth", "SimulationSettings", "OriginSettings",
+           "SkySettings", "RawGnssSettings", "SCENARIOS"]

@@ -32,7 +32,7 @@ Jump (downhill)
     terrain's curvature reaches what gravity can hold at that speed (D'' = g/v_h²): the take-off point. From
     there the IMU follows the ballistic parabola D = D₀ + Ḋ₀τ' + ½gτ'² (specific force ≈ 0, only Coriolis and
     the normal-gravity change remain) until it meets the steeper landing slope. Take-off and landing fade the
-    depth rate relative to the snow with C∞ steps (see :func:`_fly`): the take-off is gentle, the landing a
+    depth rate relative to the snow with C∞ steps (see ``_fly``): the take-off is gentle, the landing a
     single smooth high-g pulse whose length is ``jump_landing_s``.
 
 Scenarios (defaults)
@@ -50,8 +50,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import make_interp_spline
 
-from ..data import Gates
-from ..errors import ConfigError
+from ..data.samples import Gates
+from ..core.errors import ConfigError
 
 G_MPS2 = 9.80665
 IMU_HEIGHT_M = 1.0          # unit on the back, above the snow

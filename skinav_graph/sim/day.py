@@ -16,7 +16,7 @@ The day is a chain of *pieces* that meet at rest with identical poses, so the tr
 Moving pieces are truths of :class:`~skinav_graph.sim.truth.TruthTrajectory` (quintic splines through a design
 sampled on the usual grid) with exact IMU increments, like a single run. Sensor errors run continuously over the
 whole day: one scale factor and turn-on bias per axis, the Gauss–Markov in-run biases and the GNSS correlated
-error carried from piece to piece, white noise from one stream per source (ids of :data:`~.simulate.STREAMS`),
+error carried from piece to piece, white noise from one stream per source (ids of ``STREAMS``),
 ski vibration growing with speed. The magnetometer has hard and soft iron, the slow residual drift and noise,
 but no local anomalies (they belong to a course). Memory is bounded by the longest piece: :meth:`SimulatedDay.chunks`
 yields one piece after the other, and moving pieces longer than ``chunk_s`` are split at rest points.
@@ -35,17 +35,19 @@ from typing import Iterator
 import numpy as np
 from scipy.signal import lfilter
 
-from ..data import Gates, MagCalibration
-from ..earth import LocalFrame, reference_field_n_uT
-from ..errors import ConfigError
-from ..rotations import R_from_euler
-from ..sensors import GNSS_PROFILES, IMU_PROFILES, MAG_PROFILES, gauss_markov_discrete, gnss_model, imu_model, mag_model
-from ..settings import from_mapping, setting, to_mapping
+from ..data.samples import Gates, MagCalibration
+from ..nav.earth import LocalFrame, reference_field_n_uT
+from ..core.errors import ConfigError
+from ..nav.rotations import R_from_euler
+from ..sensors.profiles import (GNSS_PROFILES, IMU_PROFILES, MAG_PROFILES, gauss_markov_discrete, gnss_model,
+                                imu_model, mag_model)
+from ..core.settings import from_mapping, setting, to_mapping
 from .course import ramp
 from .gnss import antenna_pos_vel_n
 from .imu import VIBRATION_REFERENCE_SPEED_MPS, band_limited_noise
-from .simulate import GNSS_QUALITY, MAX_TRUTH_STEP_S, SCENARIOS, STREAMS, SimulationSettings, build_truth
+from .simulate import GNSS_QUALITY, MAX_TRUTH_STEP_S, SKI_SCENARIOS, STREAMS, SimulationSettings, build_truth
 from .truth import TruthTrajectory, imu_increments, rates_from_increments
+from ..nav.rotations import quat_wxyz_from_R
 
 WALK_BOB_M, WALK_STEP_HZ = 0.03, 1.8     # vertical bob of walking steps (~3.8 m/s² peak): IMU activity
 TURN_S, HOLD_S, RAMP_S = 4.0, 1.0, 3.0   # turning on the spot, rest at each end of a move, speed ramps
@@ -54,12 +56,15 @@ TURN_S, HOLD_S, RAMP_S = 4.0, 1.0, 3.0   # turning on the spot, rest at each end
 @dataclass(frozen=True)
 class DaySimulationSettings:
     runs: int = setting(4, doc="number of runs", range=(1, 200))
-    scenarios: tuple[str, ...] = setting(("giant_slalom",), doc="scenarios of the runs, cycled", choices=SCENARIOS)
+    scenarios: tuple[str, ...] = setting(("giant_slalom",), doc="scenarios of the runs, cycled", choices=SKI_SCENARIOS)
     duration_h: float | None = setting(None, unit="h", range=(0.05, 24.0),
                                        doc="length of the day; standing pauses at the start are stretched to reach "
                                            "it (null: no pauses)")
     top_wait_s: float = setting(60.0, unit="s", range=(60.0, 300.0), doc="standing at the start before each run")
     queue_s: float = setting(45.0, unit="s", range=(0.0, 3600.0), doc="standing in the lift queue")
+    queue_jitter_s: float = setting(0.0, unit="s", range=(0.0, 3600.0),
+                                    doc="each queue lasts queue_s plus a uniform draw within ± this (seeded): "
+                                        "the runs of a real day do not follow one another like clockwork")
     walk_m: float = setting(25.0, unit="m", range=(2.0, 500.0),
                             doc="walk from the end of a run to the lift, and from the lift to the start")
     walk_speed_mps: float = setting(1.2, unit="m/s", range=(0.3, 2.5), doc="walking speed")
@@ -85,9 +90,12 @@ class DayRunTruth:
 @dataclass(frozen=True, eq=False)
 class DayChunk:
     """Samples of one piece: IMU over (t_prev, t_last] (the first chunk includes its first sample), the
-    magnetometer and GNSS epochs in the same span, and the reference at the IMU times."""
+    magnetometer and GNSS epochs in the same span, and the reference at the IMU samples' true times ``t_s`` (GPS
+    day clock). ``imu_t_s`` and ``mag_t_s`` are the stamps the IMU logger writes: ``t_s`` itself unless the
+    simulation gives its clock an offset or a drift (:meth:`SimulatedDay.imu_stamps`)."""
 
     kind: str
+    t_s: np.ndarray
     imu_t_s: np.ndarray
     specific_force_s: np.ndarray
     angular_rate_s: np.ndarray
@@ -296,6 +304,20 @@ class SimulatedDay:
     duration_s: float
     _plan: tuple = ()
 
+    @property
+    def synchronous_clocks(self) -> bool:
+        sim = self.settings.simulation
+        return not (sim.imu_time_offset_s or sim.imu_clock_drift_ppm)
+
+    def imu_stamps(self, t_s: np.ndarray) -> np.ndarray:
+        """The IMU logger's stamps of the GPS day times ``t_s``: τ = (1 + drift) t + offset (the magnetometer
+        rides on the IMU's clock). Its samples stay evenly spaced in GPS time: the 1e-4-level difference in the
+        interval lengths is far below the IMU's scale-factor errors."""
+        sim = self.settings.simulation
+        if self.synchronous_clocks:
+            return t_s
+        return (1.0 + sim.imu_clock_drift_ppm * 1e-6) * np.asarray(t_s, float) + sim.imu_time_offset_s
+
     def chunks(self) -> Iterator[DayChunk]:
         """The day's samples, one piece after the other (bounded memory)."""
         s = self.settings
@@ -366,9 +388,8 @@ def _synthesize(piece: _Piece, j0: int, include_first: bool, day: SimulatedDay, 
         pos_g, vel_g = pos_g + dp, vel_g + dvv
     ref = (None,) * 5
     if with_ref:
-        from ..rotations import quat_wxyz_from_R
         ref = (tr.pos_n(t_loc), tr.vel_n(t_loc), quat_wxyz_from_R(tr.R_nb(t_loc)), ba @ R_bi.T, bg @ R_bi.T)
-    return DayChunk(piece.kind, t_day, f_m, w_m, tm, h, tg, pos_g, vel_g, *ref)
+    return DayChunk(piece.kind, t_day, day.imu_stamps(t_day), f_m, w_m, day.imu_stamps(tm), h, tg, pos_g, vel_g, *ref)
 
 
 def simulate_day(settings: DaySimulationSettings | None = None, seed: int = 0) -> SimulatedDay:
@@ -413,6 +434,7 @@ def simulate_day(settings: DaySimulationSettings | None = None, seed: int = 0) -
     # Plan: run, walk to the lift, queue, lift, walk to the start, pause; durations known before the samples.
     plan, kinds, durations = [], [], []
     standing_rp = None
+    jitter = np.random.default_rng(np.random.SeedSequence([int(seed), STREAMS["day_queue_jitter"]]))
     for i, sc in enumerate(runs_of_day):
         tr, design = truths[sc]
         e0, p_end, e_end = tr.euler_rad(0.0), tr.pos_n(tr.t_last), tr.euler_rad(tr.t_last)
@@ -434,10 +456,13 @@ def simulate_day(settings: DaySimulationSettings | None = None, seed: int = 0) -
                         _move(frame, rate, a, e0, b, e1, v, bob=bob, standing_rp=rp))
             kinds.append((kind, None)); durations.append(g["n"] / rate)
             e_prev = g["end_euler"]
-            if kind == "walk" and a is p_end and s.queue_s > 0:      # the lift queue
-                nq = int(round(s.queue_s * rate))
-                plan.append(lambda p=b, e=e_prev, nq=nq: _Piece("stand", _Static(frame, 0.0, nq / rate, p, e), nq, 1, p, e))
-                kinds.append(("stand", None)); durations.append(nq / rate)
+            if kind == "walk" and a is p_end:      # the lift queue
+                queue = s.queue_s + (jitter.uniform(-1.0, 1.0) * s.queue_jitter_s if s.queue_jitter_s else 0.0)
+                nq = int(round(max(queue, 0.0) * rate))
+                if nq > 0:
+                    plan.append(lambda p=b, e=e_prev, nq=nq: _Piece("stand", _Static(frame, 0.0, nq / rate, p, e),
+                                                                    nq, 1, p, e))
+                    kinds.append(("stand", None)); durations.append(nq / rate)
     total = sum(durations)
     if s.duration_h is not None:
         extra = s.duration_h * 3600.0 - total

@@ -1,6 +1,6 @@
 """Faults injected on request: what real loggers and receivers deliver besides the modelled sensor errors.
 
-Each fault is declared by a settings class (a key of :class:`~skinav_graph.sim.SimulationSettings`) and applied by
+Each fault is declared by a settings class (a key of :class:`~skinav_graph.sim.simulate.SimulationSettings`) and applied by
 a pure function here; :func:`~skinav_graph.sim.simulate` calls them and records in the run's metadata
 (``metadata["faults"]``) what was injected, so that a run folder says it. Times of faults are seconds after the
 motion start of the recording (its first sample when the recording starts in motion).
@@ -23,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..settings import setting
+from ..core.settings import setting
 
 DEG = np.pi / 180.0
 

@@ -7,9 +7,12 @@ The antenna sits at ``lever_arm_b_m`` in the body frame:
 
 Position error per n axis = Gauss–Markov (pos_sigma_h/h/v, pos_tau_s; exact discrete recursion) + white
 (pos_white_h/h/v) + with probability ``outlier_probability`` per epoch an outlier N(0, outlier_sigma_m) on all
-three axes. Velocity error: white N(0, vel_sigma_h/h/v). Injected position faults (bursts, steps, gross fixes)
+three axes. Velocity error: white N(0, vel_sigma_h/h/v). The velocity is the antenna's at the epoch
+(``velocity_time_tag`` instantaneous: a Doppler velocity) or its mean over the interval since the previous epoch
+(interval_average: (p_a(t_k) − p_a(t_k − Δt)) / Δt, exactly, as a receiver that differences its positions or
+averages over the epoch reports it). Injected position faults (bursts, steps, gross fixes)
 come on top and leave the velocities alone. Reported sigmas are the model's
-(:meth:`GnssErrorModel.reported_sigma_pos_n`, ``reported_sigma_vel_n``), whatever the errors drawn; with
+(:attr:`.GnssErrorModel.reported_sigma_pos_n`, ``reported_sigma_vel_n``), whatever the errors drawn; with
 sensor errors off the fixes are the exact antenna positions and velocities with those same sigmas.
 """
 from __future__ import annotations
@@ -18,9 +21,9 @@ from typing import Callable
 
 import numpy as np
 
-from ..data import GnssFixes
-from ..earth import LocalFrame
-from ..sensors import GnssErrorModel
+from ..data.samples import GnssFixes
+from ..nav.earth import LocalFrame
+from ..sensors.profiles import GnssErrorModel
 from .imu import gauss_markov
 from .truth import TruthTrajectory
 
@@ -37,13 +40,21 @@ def antenna_pos_vel_n(truth: TruthTrajectory, t: np.ndarray, lever_arm_b_m: np.n
 def synthesize_gnss(model: GnssErrorModel, truth: TruthTrajectory, frame: LocalFrame, lever_arm_b_m: np.ndarray,
                     quality: int, errors: bool, rng: Callable[[str], np.random.Generator], *,
                     t_s: np.ndarray | None = None, pos_offset_n: np.ndarray | None = None,
-                    correlated_scale: float = 1.0) -> tuple[GnssFixes, dict]:
+                    correlated_scale: float = 1.0, velocity_time_tag: str = "instantaneous") -> tuple[GnssFixes, dict]:
     """Fixes at ``t_s`` (default: k / rate over the truth). ``pos_offset_n`` (N, 3) is added to the positions
     after the receiver's errors, errors on or off (the injected faults of :mod:`.faults`); ``correlated_scale``
     multiplies the drawn Gauss–Markov error while the reported sigmas stay the model's (an optimistic receiver)."""
     t = truth.sample_times(model.rate_hz) if t_s is None else np.asarray(t_s, float)
     n = len(t)
     pos, vel = antenna_pos_vel_n(truth, t, lever_arm_b_m)
+    if velocity_time_tag == "interval_average" and n:
+        step = float(np.median(np.diff(t))) if n > 1 else 1.0 / model.rate_hz
+        t_prev = np.concatenate([[t[0] - step], t[:-1]])
+        t_prev = np.maximum(t_prev, truth.t_first)
+        p_prev, _ = antenna_pos_vel_n(truth, t_prev, lever_arm_b_m)
+        span = t - t_prev
+        ok = span > 0
+        vel[ok] = (pos[ok] - p_prev[ok]) / span[ok, None]
     info: dict = dict(outlier_epochs=np.zeros(0, int))
     if errors:
         sh, sv = model.pos_sigma_h_m, model.pos_sigma_v_m

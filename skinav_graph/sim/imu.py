@@ -7,7 +7,7 @@ Error model, per sensor axis (applied in the IMU's own axes, after the mounting 
 * ``s`` scale-factor error, a random constant ~ N(0, scale_factor_sigma) per axis;
 * ``b_turn_on`` a random constant ~ N(0, turn_on_bias_sigma) per axis;
 * ``b_in_run`` a first-order Gauss–Markov process (σ, T), exact discrete recursion from
-  :func:`skinav_graph.sensors.gauss_markov_discrete`, started in its stationary distribution;
+  :func:`skinav_graph.sensors.profiles.gauss_markov_discrete`, started in its stationary distribution;
 * ``white`` N(0, density·√rate) per sample (a rate averaged over 1/rate);
 * ``vibration`` ski chatter: Gaussian noise band-limited to the profile's band (5–50 Hz, clipped at the
   Nyquist frequency) by an FFT mask, unit variance scaled to the profile's RMS times speed / 20 m/s, so it is
@@ -15,7 +15,7 @@ Error model, per sensor axis (applied in the IMU's own axes, after the mounting 
 * saturation: clipping at the profile's range (``gyro_range``/``accel_range``) on every axis: a clipped sample
   holds exactly ±range, and :func:`saturate` counts the clipped samples per axis.
 
-The solvers see the total bias b_turn_on + b_in_run (what :attr:`Run.reference` carries, in the body frame);
+The solvers see the total bias b_turn_on + b_in_run (what :attr:`.Run.reference` carries, in the body frame);
 scale factors and vibration are unmodelled errors for them.
 """
 from __future__ import annotations
@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 from scipy.signal import lfilter
 
-from ..sensors import ImuErrorModel, gauss_markov_discrete
+from ..sensors.profiles import ImuErrorModel, gauss_markov_discrete
 
 VIBRATION_REFERENCE_SPEED_MPS = 20.0
 

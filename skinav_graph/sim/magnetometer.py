@@ -8,7 +8,7 @@ Samples are instantaneous at t_k = k / rate on the run clock (or at the stamps g
     raw    = (I + E) R_body_imuᵀ h_b + h_hard + r(t) + white
 
 * ``h_n``: the true field at the origin and date, constant over the course (a 2 km course changes it by
-  ~0.02 µT): WMM2025 (:func:`skinav_graph.earth.reference_field_n_uT`) off by the simulation's
+  ~0.02 µT): WMM2025 (:func:`skinav_graph.nav.earth.reference_field_n_uT`) off by the simulation's
   ``mag_field_offset`` (:func:`skinav_graph.sim.faults.offset_field`);
 * ``d_n(p)``: ``disturbance_count`` smooth anomalies (lifts, pylons, snow guns) at random points near the
   skier's path, d_n = Σ a_i exp(−|p − c_i|² / 2L²) with |a_i| = disturbance_amplitude_uT, L = disturbance_length_m;
@@ -30,8 +30,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..data import MagCalibration, MagSamples
-from ..sensors import MagErrorModel
+from ..data.samples import MagCalibration, MagSamples
+from ..sensors.profiles import MagErrorModel
 from .imu import gauss_markov
 from .truth import TruthTrajectory
 
@@ -61,14 +61,14 @@ def disturbance_field_n(pos_n: np.ndarray, centres: np.ndarray, amps: np.ndarray
 def synthesize_mag(model: MagErrorModel, truth: TruthTrajectory, field_n_uT: np.ndarray, R_body_imu: np.ndarray,
                    motion_window_s: tuple[float, float], errors: bool,
                    rng: Callable[[str], np.random.Generator], *, t_s: np.ndarray | None = None,
-                   time_offset_s: float = 0.0) -> tuple[MagSamples, MagCalibration, dict]:
+                   time_offset_s: float = 0.0, clock_drift: float = 0.0) -> tuple[MagSamples, MagCalibration, dict]:
     """Raw magnetometer samples (sensor axes), the calibration to apply, and the truth of the errors.
 
     ``t_s``: the sample stamps (default k / rate over the truth); the samples measure the truth at
-    ``t_s − time_offset_s``."""
+    ``(t_s − time_offset_s) / (1 + clock_drift)`` (a clock late by the offset, running fast by the drift)."""
     t = truth.sample_times(model.rate_hz) if t_s is None else np.asarray(t_s, float)
     n = len(t)
-    t_true = t - time_offset_s
+    t_true = (t - time_offset_s) / (1.0 + clock_drift)
     R_nb = truth.R_nb(t_true)
     h_n = np.broadcast_to(np.asarray(field_n_uT, float), (n, 3))
     if not errors:

@@ -1,18 +1,20 @@
 """``simulate(scenario, seed, settings) -> Run``: a ski run with exact truth and synthetic sensors.
 
-Pipeline: the scenario's course design (:mod:`.course`) is sampled on a truth grid that subdivides every
+Pipeline: the scenario's course design (:mod:`~skinav_graph.sim.course`) is sampled on a truth grid that subdivides every
 IMU interval into equal pieces of at most 2.5 ms; quintic splines through it are the truth
 (:mod:`.truth`); IMU increments are integrated exactly from it and turned into the data model's constant
-rates; sensor errors (:mod:`.imu`, :mod:`.magnetometer`, :mod:`.gnss`) are drawn from one random stream per
+rates; sensor errors (:mod:`~skinav_graph.sim.imu`, :mod:`~skinav_graph.sim.magnetometer`, :mod:`~skinav_graph.sim.gnss`) are drawn from one random stream per
 error source, ``default_rng(SeedSequence([seed, stream_id]))``, so switching one source on or off never
 reshuffles another. The trajectory depends on the scenario and the settings only; the seed draws the
 sensor errors (and the places of the magnetic anomalies).
 
 Clocks: the run clock is GPS time, 0 at the first IMU stamp. The course is designed on its own clock (static phase
 from 0); a recording that starts in motion begins ``start_in_motion_after_s`` after the push-off, and the design is
-shifted so that its first sample is run time 0. An IMU whose clock is late by ``imu_time_offset_s`` stamps k / rate
-what it measured over the interval ending at GPS time k / rate − offset, so the truth grid subdivides those true
-intervals (the increments stay exact); the reference trajectory is the truth at the stamps read as GPS times.
+shifted so that its first sample is run time 0. An IMU whose clock is late by ``imu_time_offset_s`` and runs fast by
+``imu_clock_drift_ppm`` stamps k / rate what it measured over the interval ending at GPS time
+(k / rate − offset) / (1 + drift), so the truth grid subdivides those true intervals (the increments stay exact); an
+offset beyond ±1 s moves the stamps by its whole seconds on top (:func:`clock_offset_parts`). The reference
+trajectory is the truth at the stamps k / rate read as GPS times.
 Faults (:mod:`.faults`) are applied last and recorded in ``metadata["faults"]``.
 """
 from __future__ import annotations
@@ -25,21 +27,30 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data import Gates, ImuSamples, Run, Trajectory
-from ..earth import LocalFrame, reference_field_n_uT
-from ..errors import ConfigError
-from ..rotations import R_from_euler, quat_wxyz_from_R
-from ..sensors import DEG, GNSS_PROFILES, IMU_PROFILES, MAG_PROFILES
-from ..settings import from_mapping, setting, to_mapping
-from .course import PLANS, CourseDesign, design_course
-from .faults import (REALISTIC_FIELD_OFFSET, GnssStep, GrossFix, ImuGap, MagFieldOffset, MultipathBurst,
-                     StrayStamp, field_elements, gap_mask, gnss_position_faults, offset_field, stray_stamp_row)
-from .gnss import synthesize_gnss
+from ..data.samples import Gates, ImuSamples, Run, Trajectory
+from ..nav.earth import LocalFrame, reference_field_n_uT
+from ..core.errors import ConfigError
+from ..nav.rotations import R_from_euler, quat_wxyz_from_R
+from ..sensors.profiles import DEG, GNSS_PROFILES, IMU_PROFILES, MAG_PROFILES
+from ..core.settings import from_mapping, setting, to_mapping
+from ..sensors.settings import GnssSensorSettings, ImuSensorSettings, MagSensorSettings
+from .course import PLANS as SKI_PLANS, CourseDesign, design_course
+from .drive import PLANS as DRIVE_PLANS, DrivePlan, design_drive
+from .faults import (REALISTIC_FIELD_OFFSET, GnssStep, GrossFix, ImuGap, MagFieldOffset, MultipathBurst, StrayStamp,
+                     field_elements, gap_mask, gnss_position_faults, offset_field, stray_stamp_row)
+from ..nav.satellites import Constellation
+from .constellation import run_constellation
+from .gnss import antenna_pos_vel_n, synthesize_gnss
 from .imu import add_imu_errors, saturate
 from .magnetometer import synthesize_mag
+from .raw_gnss import RawGnssSettings, RawGnssTruth, satellites_for, sky_track, synthesize_raw, visibility
+from .receiver_fix import masked_fixes
+from .sky import SkySettings, section_windows
 from .truth import TruthTrajectory, imu_increments, rates_from_increments
 
+PLANS = {**SKI_PLANS, **{k: (p, None) for k, p in DRIVE_PLANS.items()}}   # name -> (plan, nominal slope)
 SCENARIOS: tuple[str, ...] = tuple(PLANS)
+SKI_SCENARIOS: tuple[str, ...] = tuple(SKI_PLANS)
 
 MAX_TRUTH_STEP_S = 0.0025
 GNSS_QUALITY = {"l1_float": 2, "l1l2_reference": 1, "rtk_fix": 1}
@@ -52,6 +63,10 @@ STREAMS = {
     "mag_hard_iron": 13, "mag_residual_drift": 14, "mag_white_noise": 15, "mag_calibration_error": 16,
     "gnss_pos_correlated": 17, "gnss_pos_white": 18, "gnss_outliers": 19, "gnss_vel_white": 20,
     "gnss_multipath": 21, "gnss_steps": 22, "gnss_gross_fixes": 23,
+    "raw_clock": 24, "raw_isb": 25, "raw_cn0": 26, "raw_iono": 27, "raw_tropo": 28, "raw_multipath": 29,
+    "raw_pseudorange_white": 30, "raw_doppler_white": 31, "raw_carrier_white": 32, "raw_ephemeris": 33,
+    "raw_ambiguities": 34, "raw_cycle_slips": 35, "raw_half_cycles": 36, "sky_fix_bias": 37,
+    "day_queue_jitter": 38,
 }
 
 
@@ -130,9 +145,16 @@ class SimulationSettings:
                                                     "(e.g. {pos_sigma_h_m: 1.0, pos_tau_s: 60})")
     imu_saturation: bool | None = setting(None, doc="clip the IMU samples at the range (exactly ±gyro_range_dps, "
                                                     "±accel_range_mps2); null: with sensor errors only")
-    imu_time_offset_s: float = setting(0.0, doc="IMU stamps minus GPS time: the IMU clock is late by this (a logging "
-                                                "latency); the truth stays on GPS time. Undone by "
-                                                "inputs.imu.time_offset_s = −this", unit="s", range=(-1.0, 1.0))
+    imu_time_offset_s: float = setting(0.0, doc="IMU stamps minus GPS time at run time 0: the IMU clock is late by "
+                                                "this (a logging latency, or a logger on its own clock: up to an "
+                                                "hour); the truth stays on GPS time. Undone by "
+                                                "inputs.imu.time_offset_s = −this (without drift)", unit="s",
+                                       range=(-3600.0, 3600.0))
+    imu_clock_drift_ppm: float = setting(0.0, doc="rate error of the IMU logger's clock (its crystal: 20–100 ppm "
+                                                  "is usual): the sample stamped τ was taken at GPS time "
+                                                  "t = (τ − imu_time_offset_s) / (1 + ppm·1e-6); the unit samples "
+                                                  "at its nominal rate on its own clock", unit="ppm",
+                                         range=(-1000.0, 1000.0))
     mag_time_offset_s: float = setting(0.0, doc="magnetometer stamps minus IMU stamps of the same instant",
                                        unit="s", range=(-1.0, 1.0))
     imu_true_rate_hz: float | None = setting(None, doc="the rate the IMU really samples at, while the run's sensor "
@@ -150,14 +172,27 @@ class SimulationSettings:
         (), doc="N consecutive fixes offset by X m (positions only; velocities and reported sigmas untouched)")
     gnss_steps: tuple[GnssStep, ...] = setting((), doc="sustained position offsets for T seconds")
     gnss_gross_fixes: tuple[GrossFix, ...] = setting((), doc="single fixes moved by kilometres")
+    gnss_velocity_time_tag: str = setting("instantaneous", choices=("instantaneous", "interval_average"),
+                                          doc="the receiver's velocities: the antenna's at the epoch (Doppler), or its "
+                                              "mean over the interval since the previous epoch (position "
+                                              "differences; solve with model.gnss.velocity_time_tag alike)")
     mag_field_offset: MagFieldOffset | None = setting(
         None, doc="the simulator's true magnetic field minus WMM (declination, inclination, intensity); null: "
                   "the WMM2025 error model's 1-sigma (+0.36°, +0.20°, +0.14 µT) with sensor errors, WMM exactly "
                   "without")
+    # ---- the sky and raw GNSS (off by default) ----
+    sky: SkySettings | None = setting(None, doc="the sky the antenna sees (real satellites, elevation mask, slope "
+                                                "walls, forest sections) and the receiver's own fixes under it; "
+                                                "null: open sky, fixes as the profile makes them",
+                                      omit_if_none=True)
+    raw_gnss: RawGnssSettings | None = setting(None, doc="simulate raw measurements (pseudorange, Doppler, carrier, "
+                                                         "C/N0) of the tracked satellites, written as RINEX 3 "
+                                                         "observation + navigation files; null: none",
+                                                omit_if_none=True)
 
 
 def random_streams(seed: int):
-    """``rng(name)``: a fresh generator for one error source of :data:`STREAMS`, independent of the others."""
+    """``rng(name)``: a fresh generator for one error source of ``STREAMS``, independent of the others."""
     def rng(name: str) -> np.random.Generator:
         return np.random.default_rng(np.random.SeedSequence([seed, STREAMS[name]]))
     return rng
@@ -190,6 +225,11 @@ def _check_inputs(scenario, seed, settings) -> tuple[SimulationSettings, _dt.dat
 
 def _plan_for(scenario: str, settings: SimulationSettings):
     plan, nominal_slope = PLANS[scenario]
+    if isinstance(plan, DrivePlan):
+        for key in ("slope_deg", "turn_period_s"):
+            if getattr(settings, key) is not None:
+                raise ConfigError(f"applies to the ski scenarios, not to {scenario!r}", key_path=key)
+        return plan, 1.0
     if settings.turn_period_s is not None:
         k = settings.turn_period_s / plan.turn_period_s
         plan = dataclasses.replace(plan, turn_period_s=settings.turn_period_s,
@@ -202,7 +242,7 @@ def _plan_for(scenario: str, settings: SimulationSettings):
 class _Timeline:
     """The recording on the run clock and the truth grid under it."""
 
-    t_true: np.ndarray      # true (GPS) times of IMU stamps k = -i0 .. : k / rate − imu_time_offset_s
+    t_true: np.ndarray      # true (GPS) times of IMU stamps k = -i0 .. : (k / rate − offset) / (1 + drift)
     i0: int                 # index in t_true of the first recorded sample (stamp 0)
     n: int                  # recorded IMU samples (before gaps)
     rate_hz: float
@@ -215,18 +255,31 @@ class _Timeline:
         return np.arange(self.n) / self.rate_hz
 
 
-def _timeline(rate_hz: float, design_duration_s: float, record_s: tuple[float, float], offset_s: float) -> _Timeline:
+def _timeline(rate_hz: float, design_duration_s: float, record_s: tuple[float, float], offset_s: float,
+              drift: float = 0.0) -> _Timeline:
     """IMU stamps k / rate from the recording start, and the truth grid over the whole design (static from
-    design time 0, so the splines start and end at rest) subdividing the true sample intervals."""
+    design time 0, so the splines start and end at rest) subdividing the true sample intervals. ``offset_s`` is
+    the sub-second part of the IMU's clock offset (:func:`clock_offset_parts`), ``drift`` its rate error."""
     i0 = int(round(record_s[0] * rate_hz))
     shift = i0 / rate_hz
     n = int(math.floor((record_s[1] - shift) * rate_hz + 1e-9)) + 1
     k_last = max(int(math.floor((design_duration_s - shift) * rate_hz + 1e-9)), n - 1)
-    t_true = np.arange(-i0, k_last + 1) / rate_hz - offset_s
+    t_true = (np.arange(-i0, k_last + 1) / rate_hz - offset_s) / (1.0 + drift)
     m = max(1, int(math.ceil((1.0 / rate_hz) / MAX_TRUTH_STEP_S - 1e-9)))
     dt = np.diff(t_true)
     sub = t_true[:-1, None] + dt[:, None] * (np.arange(m) / m)[None, :]
     return _Timeline(t_true, i0, n, rate_hz, np.concatenate([sub.ravel(), t_true[-1:]]), m, shift)
+
+
+def clock_offset_parts(offset_s: float) -> tuple[float, float]:
+    """(whole seconds, remainder) of an IMU clock offset: offsets within ±1 s are simulated as they are (the truth
+    grid subdivides the true sample intervals); a larger one as the stamps of a run simulated with the remainder
+    (|·| ≤ 0.5 s) moved by whole seconds — the same physics, while the truth (its static phases around the course)
+    covers the true times of the samples."""
+    if abs(offset_s) <= 1.0:
+        return 0.0, float(offset_s)
+    whole = float(round(offset_s))
+    return whole, float(offset_s - whole)
 
 
 def _floats(x):
@@ -293,11 +346,16 @@ def _truth(scenario: str, settings: SimulationSettings, frame: LocalFrame, imu_r
     if end - start < 10.0:
         raise ConfigError(f"the recording would last {end - start:.1f} s (< 10 s): start it earlier",
                           key_path="start_in_motion_after_s")
-    tl = _timeline(imu_rate_hz, duration, (start, end), settings.imu_time_offset_s)
+    tl = _timeline(imu_rate_hz, duration, (start, end), clock_offset_parts(settings.imu_time_offset_s)[1],
+                   settings.imu_clock_drift_ppm * 1e-6)
     # Designed on the run clock: the design's static phase ends at static − shift (negative in motion).
-    design = design_course(plan, tl.t_grid, static - tl.shift_s, settings.fall_line_heading_deg,
-                           slope_scale=slope_scale, speed_scale=settings.speed_scale,
-                           bump_scale=settings.terrain_bump_scale, landing_blend_s=settings.jump_landing_s)
+    if isinstance(plan, DrivePlan):         # the start heading is the fall line's setting
+        design = design_drive(plan, tl.t_grid, static - tl.shift_s, settings.fall_line_heading_deg,
+                              speed_scale=settings.speed_scale, bump_scale=settings.terrain_bump_scale)
+    else:
+        design = design_course(plan, tl.t_grid, static - tl.shift_s, settings.fall_line_heading_deg,
+                               slope_scale=slope_scale, speed_scale=settings.speed_scale,
+                               bump_scale=settings.terrain_bump_scale, landing_blend_s=settings.jump_landing_s)
     return tl, TruthTrajectory(frame, tl.t_grid, design.pos_n, design.euler_rad), design
 
 
@@ -305,8 +363,7 @@ def sensor_models(settings: SimulationSettings, key_path: str = "", file: str | 
     """(IMU model as written with the run, magnetometer model or None, GNSS model): profile + overrides.
     Raises ConfigError naming ``key_path.imu_overrides.<key>`` for a bad override.
 
-    The one place that reads run.yaml's sensor keys (config.*SensorSettings) for the simulator."""
-    from ..config import GnssSensorSettings, ImuSensorSettings, MagSensorSettings
+    The one place that reads run.yaml's sensor keys (sensors.settings.*SensorSettings) for the simulator."""
     models = []
     prefix = f"{key_path}." if key_path else ""
     for kind, cls, profile, over in (("imu", ImuSensorSettings, settings.imu_profile, settings.imu_overrides),
@@ -399,12 +456,15 @@ def _imu(settings: SimulationSettings, tl: _Timeline, truth: TruthTrajectory, im
                                 gyro_saturated_samples=sat["gyro_clipped_rows"])
     reference = Trajectory(t_imu, truth.pos_n(t_imu), vel_ref, quat_wxyz_from_R(truth.R_nb(t_imu)),
                            accel_bias_b=accel_bias_s @ R_body_imu.T, gyro_bias_b=gyro_bias_s @ R_body_imu.T)
-    if settings.imu_time_offset_s or settings.mag_time_offset_s:
+    if settings.imu_time_offset_s or settings.mag_time_offset_s or settings.imu_clock_drift_ppm:
         faults["time_offsets"] = dict(imu_minus_gps_s=settings.imu_time_offset_s,
                                       mag_minus_imu_s=settings.mag_time_offset_s,
                                       undo_with_inputs_time_offset_s=dict(
                                           imu=-settings.imu_time_offset_s,
                                           mag=-(settings.imu_time_offset_s + settings.mag_time_offset_s)))
+        if settings.imu_clock_drift_ppm:
+            faults["time_offsets"].update(imu_clock_drift_ppm=settings.imu_clock_drift_ppm,
+                                          gps_time_of_imu_stamp="(stamp - imu_minus_gps_s) / (1 + ppm * 1e-6)")
     if settings.imu_true_rate_hz is not None:
         faults["imu_rate"] = dict(nominal_hz=imu_m.rate_hz, true_hz=rate)
     # Lost rows.
@@ -430,7 +490,8 @@ def _magnetometer(settings: SimulationSettings, mag_m, truth: TruthTrajectory, f
         return None, None, true_field_n, {}, {}
     mag, mag_cal, minfo = synthesize_mag(mag_m, truth, true_field_n, R_body_imu, motion_s, settings.sensor_errors,
                                          rng, t_s=_epochs(mag_m.rate_hz, t_end),
-                                         time_offset_s=settings.imu_time_offset_s + settings.mag_time_offset_s)
+                                         time_offset_s=clock_offset_parts(settings.imu_time_offset_s)[1]
+                                         + settings.mag_time_offset_s, clock_drift=settings.imu_clock_drift_ppm * 1e-6)
     faults: dict = {}
     if settings.imu_gaps and settings.imu_gaps_in_mag:
         keep, _ = gap_mask(mag.t_s, settings.imu_gaps, motion_s[0])
@@ -463,15 +524,25 @@ def _gnss(settings: SimulationSettings, gnss_m, truth: TruthTrajectory, frame: L
     gnss, ginfo = synthesize_gnss(gnss_m, truth, frame, np.asarray(settings.lever_arm_b_m),
                                   GNSS_QUALITY.get(settings.gnss_profile, 2), settings.sensor_errors, rng,
                                   t_s=t_gnss, pos_offset_n=pos_fault,
-                                  correlated_scale=settings.gnss_correlated_error_scale)
+                                  correlated_scale=settings.gnss_correlated_error_scale,
+                                  velocity_time_tag=settings.gnss_velocity_time_tag)
     if settings.gnss_correlated_error_scale != 1.0:
         info["correlated_error_scale"] = settings.gnss_correlated_error_scale
+    if settings.gnss_velocity_time_tag != "instantaneous":
+        info["velocity_time_tag"] = settings.gnss_velocity_time_tag
     sensor_truth = dict(outlier_epochs=ginfo["outlier_epochs"]) if settings.sensor_errors else {}
     return gnss, ({"gnss": info} if info else {}), sensor_truth
 
 
 def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None = None) -> Run:
     """Simulate one ski run. Raises ConfigError for an unknown scenario, a bad seed or bad settings."""
+    return simulate_with_raw_truth(scenario, seed, settings)[0]
+
+
+def simulate_with_raw_truth(scenario: str, seed: int = 0, settings: SimulationSettings | None = None
+                            ) -> tuple[Run, RawGnssTruth | None]:
+    """:func:`simulate`, and what went into its raw GNSS measurements (clock, biases, errors per row; None
+    without ``raw_gnss``)."""
     settings, date, epoch = _check_inputs(scenario, seed, SimulationSettings() if settings is None else settings)
     seed = int(seed)
     rng = random_streams(seed)
@@ -494,6 +565,8 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
     if np.allclose(settings.imu_mounting_rpy_deg, 0.0):
         R_body_imu = np.eye(3)
 
+    if settings.sky is not None:          # bad sections fail before the sensors are simulated
+        section_windows(settings.sky.masked_sections, motion[0], t_end)
     imu, reference, (f_b, w_b), imu_faults, imu_truth = _imu(settings, tl, truth, imu_m, rate, R_body_imu, motion[0],
                                                             rng)
     file_faults = {}
@@ -503,8 +576,19 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
     field_n = reference_field_n_uT(frame.lat0_deg, frame.lon0_deg, frame.h0_m, date)
     mag, mag_cal, true_field_n, mag_faults, mag_truth = _magnetometer(settings, mag_m, truth, field_n, R_body_imu,
                                                                       motion, t_end, rng)
+    whole_s = clock_offset_parts(settings.imu_time_offset_s)[0]
+    if whole_s:       # a logger on its own clock: the whole seconds of its offset move every stamp it writes
+        imu = imu.shifted(whole_s)
+        mag = None if mag is None else mag.shifted(whole_s)
+        if "imu_stray_stamp" in file_faults:
+            file_faults["imu_stray_stamp"]["true_t_s"] += whole_s
     gnss, gnss_faults, gnss_truth = _gnss(settings, gnss_m, truth, frame, motion[0], t_end, rng)
     faults.update(**imu_faults, **mag_faults, **gnss_faults)
+    raw_obs = constellation = raw_truth = None
+    raw_meta: dict = {}
+    if settings.sky is not None or settings.raw_gnss is not None:
+        gnss, constellation, raw_obs, faults["sky"], raw_meta, raw_truth = _sky_and_raw(settings, gnss, gnss_m.rate_hz, truth,
+                                                                             frame, epoch, motion[0], t_end, rng)
     sensor_truth = {k: v for k, v in (("imu", imu_truth), ("mag", mag_truth), ("gnss", gnss_truth)) if v}
 
     gates, gate_times = design.gates, design.gate_times_s
@@ -514,7 +598,8 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
     metadata = dict(
         simulated=True, simulator="skinav_graph.sim", scenario=scenario, seed=seed,
         # every stamp on the truth's clock unless an offset was injected (models.timing: nothing to estimate)
-        synchronous_clocks=not (settings.imu_time_offset_s or settings.mag_time_offset_s),
+        synchronous_clocks=not (settings.imu_time_offset_s or settings.mag_time_offset_s
+                                or settings.imu_clock_drift_ppm),
         profiles=dict(imu=settings.imu_profile, mag=settings.mag_profile, gnss=settings.gnss_profile),
         imu_profile=settings.imu_profile,
         mag_profile=settings.mag_profile if mag_m is not None else None, gnss_profile=settings.gnss_profile,
@@ -526,11 +611,66 @@ def simulate(scenario: str, seed: int = 0, settings: SimulationSettings | None =
     )
     if file_faults:
         metadata["file_faults"] = _floats(file_faults)
+    if raw_meta:
+        metadata["raw_gnss"] = _floats(raw_meta)
     return Run(name=f"{scenario}_seed{seed}", frame=frame, imu=imu, gnss=gnss, imu_model=imu_m, gnss_model=gnss_m,
                mag=mag, mag_model=mag_m, mag_calibration=mag_cal, lever_arm_b_m=np.asarray(settings.lever_arm_b_m),
                R_body_imu=R_body_imu, reference=reference, gates=gates, motion_start_s=motion[0],
-               motion_end_s=motion[1], date=date, epoch_gpst_unix_s=epoch, metadata=metadata)
+               motion_end_s=motion[1], date=date, epoch_gpst_unix_s=epoch, metadata=metadata, gnss_raw=raw_obs,
+               gnss_nav=constellation), raw_truth
 
 
-__all__ = ["simulate", "build_truth", "random_streams", "sensor_models", "SimulationSettings", "OriginSettings",
-           "SCENARIOS", "STREAMS"]
+def _sky_and_raw(settings: SimulationSettings, gnss, gnss_rate_hz: float, truth: TruthTrajectory, frame: LocalFrame,
+                 epoch: float, motion_start: float, t_end: float, rng):
+    """(fixes under the sky, Constellation, raw observations or None, faults record, raw_gnss metadata, raw truth): the
+    walk's constellation moved to the run (:mod:`.constellation`), the sky along the course (:mod:`.sky`), the
+    receiver's own fixes under it (:mod:`.receiver_fix`) and the raw measurements (:mod:`.raw_gnss`)."""
+    sky = settings.sky if settings.sky is not None else SkySettings()
+    nav, move = run_constellation(epoch, frame.lon0_deg, sky.sky_anchor_s)
+    constellation = Constellation.from_nav(nav, source="simulated sky: the walk_0827 ephemerides moved to the run")
+    heading = math.radians(settings.fall_line_heading_deg)
+    lever = np.asarray(settings.lever_arm_b_m, float)
+    sats = satellites_for(constellation, sky.systems)
+    track = sky_track(constellation, truth, frame, lever, epoch, gnss.t_s, sats)
+    vis = visibility(track, sky, heading, motion_start)
+    pos_n, vel_n = antenna_pos_vel_n(truth, gnss.t_s, lever)
+    fixes, finfo = masked_fixes(gnss, pos_n, vel_n, frame, vis, track.el_rad, track.az_rad, np.ones(len(sats), bool),
+                                min_satellites=sky.fix_min_satellites, degraded_below=sky.fix_degraded_below,
+                                bias_m=sky.fix_bias_m, errors=settings.sensor_errors, rng=rng("sky_fix_bias"))
+    tracked = vis.tracked.sum(axis=1)
+    record = dict(constellation=dict(source="sim/data/walk_0827.nav", shift_s=move.shift_s,
+                                     rotation_deg=move.rotation_deg, anchor_run_s=move.anchor_run_s,
+                                     nav_comments=list(move.comments()),
+                                     satellites=[x for x, ok in zip(sats, track.ok.any(axis=0)) if ok]),
+                  fixes=dict(missing=len(finfo["missing_epochs"]), degraded=len(finfo["degraded_epochs"]),
+                             biased=len(finfo["biased_epochs"]), max_hdop_ratio=finfo["max_hdop_ratio"],
+                             tracked_satellites_min_median_max=[int(tracked.min()), float(np.median(tracked)),
+                                                                int(tracked.max())] if len(tracked) else None))
+    sections = []
+    for i, sec in enumerate(sky.masked_sections):
+        inside = vis.section == i
+        a = (motion_start if sec.relative_to == "motion_start" else 0.0) + sec.start_s
+        # window_s: the section as configured, on the run clock (the report draws it on the course map)
+        sections.append(dict(start_s=float(gnss.t_s[inside][0]) if inside.any() else None,
+                             window_s=[float(a), float(a + sec.duration_s)],
+                             fixes=int(inside.sum()), keep_satellites=sec.keep_satellites,
+                             fixes_missing=int(np.isin(np.flatnonzero(inside), finfo["missing_epochs"]).sum())))
+    if sections:
+        record["masked_sections"] = sections
+    if settings.raw_gnss is None:
+        return fixes, constellation, None, record, {}, None
+    raw = settings.raw_gnss
+    t_raw = _epochs(raw.rate_hz or gnss_rate_hz, t_end)
+    obs, rt = synthesize_raw(constellation, truth, frame, lever, epoch, t_raw, sky, raw, heading, motion_start,
+                             settings.sensor_errors, rng)
+    meta = dict(epochs=len(t_raw), rows=len(obs), rate_hz=float(raw.rate_hz or gnss_rate_hz),
+                signals={k: v for k, v in obs.signal_counts().items()},
+                clock=dict(initial_bias_s=float(rt.clock_bias_s[0]), initial_drift_sps=float(rt.clock_drift_sps[0]),
+                           steps=rt.clock_steps),
+                inter_system_bias_m=rt.inter_system_bias_m, cycle_slips=rt.slips,
+                arcs=int(rt.arc.max()) if len(rt.arc) else 0)
+    return fixes, constellation, obs, record, meta, rt
+
+
+__all__ = ["simulate", "simulate_with_raw_truth", "build_truth", "clock_offset_parts", "random_streams", "sensor_models",
+           "SimulationSettings", "OriginSettings", "SCENARIOS", "SKI_SCENARIOS", "STREAMS"]

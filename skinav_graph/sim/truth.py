@@ -8,15 +8,20 @@ derivatives; the body rate follows from the Euler-angle rates. Both ends of a ru
 carry zero first and second derivatives at the ends, and times outside [t_first, t_last] are clamped (the
 skier stands still before and after the recording).
 
-Physics in the Earth-fixed n frame (exact):
+Physics in the Earth-fixed n frame (exact)::
+
     f_n = p̈ + 2 ω_ie^n × ṗ − g_n(p)          (g_n = normal gravity incl. centrifugal, LocalFrame.gravity_n)
     ω_ib^b = R_nbᵀ ω_ie^n + ω_nb^b
 
-IMU increments (:func:`imu_increments`) follow the sample convention of :mod:`skinav_graph.data`: over the
-interval (t_{j-1}, t_j] the attitude increment relative to inertial space
+IMU increments (:func:`imu_increments`) follow the sample convention of :mod:`skinav_graph.data.samples`: over the
+interval (t_{j-1}, t_j] the attitude increment relative to inertial space::
+
     Δθ_j = Log(R_ib(t_{j-1})ᵀ R_ib(t_j)) = Log(R_nb(t_{j-1})ᵀ Exp(ω_ie^n Δt) R_nb(t_j))
-and the specific-force velocity increment in the (inertially fixed) body frame at the interval start
+
+and the specific-force velocity increment in the (inertially fixed) body frame at the interval start::
+
     Δv_j = ∫ R_{b(t_{j-1}) b(τ)} f_b(τ) dτ = R_nb(t_{j-1})ᵀ ∫ Exp(ω_ie^n (τ − t_{j-1})) f_n(τ) dτ,
+
 the latter by composite Gauss–Legendre quadrature over the spline pieces inside the interval (the knots fall
 on piece boundaries, so each piece is integrated as the polynomial it is). The constant rates that reproduce
 both increments are ω = Δθ/Δt and f = J(Δθ)⁻¹ Δv/Δt (J = SO(3) left Jacobian).
@@ -29,8 +34,8 @@ from functools import cached_property
 import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline
 
-from ..earth import LocalFrame
-from ..rotations import R_from_euler, left_jacobian_so3, log_so3
+from ..nav.earth import LocalFrame
+from ..nav.rotations import R_from_euler, left_jacobian_so3, log_so3
 
 _GL_NODES = 3   # per spline piece: exact for the cubic p̈ and quartic Coriolis terms of a quintic piece
 

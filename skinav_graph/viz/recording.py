@@ -31,7 +31,26 @@ Entity layout (``<traj>`` is ``reference`` or a solution name such as ``ekf_rts`
                                             solution's covariance where it has one
     ts/innovations/<kind>/<axis>/<solver>   Scalars, residual with ±3σ; ``<solver>_rejected`` SeriesPoints
     events/gnss_outage                      Scalars, 1 inside an outage window, 0 outside (step)
-    events/log                              TextLog: motion start/end, outage start/end, rejections, warnings
+
+Raw GNSS, tightly coupled (nothing of it without raw GNSS innovations; ``<solver>`` a tightly coupled one)::
+
+    world/sky/masked, map/sky/masked        LineStrips3D / GeoLineStrings: the path in the simulator's masked
+                                            sections (static)
+    world/sky/few_satellites, map/sky/few_satellites   the same where the first such solver used < 4 satellites
+    world/satellites/<solver>               Points3D at each raw epoch on the path, coloured by the satellites
+                                            used (< 4 red, 4–5 orange, ≥ 6 green), labelled with the count (static)
+    map/satellites/<solver>                 GeoPoints, the same on the map
+    ts/satellites/{used,rejected}/<solver>  Scalars, satellites used / rejected per raw epoch (step)
+    ts/innovations/<kind>/r/<solver>/<sat>  Scalars, the raw residual of each satellite (m, m/s); the rejected
+                                            ones as SeriesPoints ``ts/innovations/<kind>/r/<solver>_rejected``
+    sky/grid                                LineStrips2D and labels: the sky plot's elevation rings, N E S W (static)
+    sky/tracks/<sat>                        LineStrips2D, each satellite's track (static; zenith at the centre,
+                                            north up, radius 90° − elevation)
+    sky/satellites                          Points2D per epoch, labelled: used (constellation colour), rejected
+                                            (red), not used (grey), of the first tightly coupled solver
+    ts/clock/{bias,bias_detrended,drift}/<solver>  Scalars, the receiver clock (m, m/s) with ±3σ
+    events/log                              TextLog: motion start/end, outage start/end, masked sky start/end,
+                                            rejections (per satellite too), clock jumps, warnings
     summary/metrics                         TextDocument (Markdown): run facts and metrics tables (static)
 
 Time series are decimated to ``series_rate_hz`` (default 20 Hz); the body poses stay at the full rate.
@@ -47,10 +66,12 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..data import Run, Trajectory
-from ..errors import DataError
+from ..data.samples import Run, Trajectory
+from ..core.errors import DataError
 from ..evaluate import ERROR_KEYS, ERROR_UNITS, evaluate, evaluation_options  # noqa: F401 (re-exported)
-from ..solution import INNOVATION_AXES, INNOVATION_UNITS, SolverOutput
+from ..data.solution import INNOVATION_AXES, INNOVATION_UNITS, RAW_GNSS_KINDS, SolverOutput
+from ..evaluate.sky import (FIX_MIN_SATELLITES, NOT_USED, REJECTED, counts_with_gaps, few_satellite_windows,
+                            masked_sections, satellite_order, satellite_use_by_solver, sky_tracks)
 
 TIMELINE = "t"
 N_SIGMA = 3.0                 # every band is ±3σ: the truth (or a residual) should stay inside
@@ -64,6 +85,9 @@ _NAMED_COLORS = {"ekf_forward": (255, 170, 0), "ekf_rts": (240, 80, 40), "graph_
 _PALETTE = ((120, 220, 60), (255, 110, 200), (150, 150, 255), (200, 170, 90), (90, 200, 255))
 _AXIS_COLORS = ((230, 50, 50), (50, 200, 50), (60, 110, 255))
 _GNSS_COLORS = {"used": (40, 210, 80), "rejected": (255, 30, 30), "withheld": (255, 210, 0)}
+_SYSTEM_COLORS = {"G": (0, 114, 178), "E": (213, 94, 0), "C": (0, 158, 115), "R": (204, 121, 167),
+                  "J": (86, 180, 233)}
+_SKY_COLORS = {"masked": (150, 150, 150), "few": (140, 80, 200), "not_used": (170, 170, 170)}
 _GATE_COLORS = ((220, 30, 30), (30, 70, 230))   # gates alternate red / blue as on a slalom course
 _POLE_HEIGHT_M = 1.8
 _FOLLOW_DISTANCE_M, _FOLLOW_HEIGHT_M = 18.0, 7.0   # camera of the "following" 3D view, from the unit
@@ -75,12 +99,12 @@ def write_recording(path: Path, run: Run, outputs: dict[str, SolverOutput], metr
                     band_interval_s: float = 1.0, evaluations: Mapping[str, Any] | None = None) -> None:
     """Write the recording of ``run`` and its solutions to ``path`` (.rrd), atomically.
 
-    ``outputs`` maps solver name -> :class:`SolverOutput`; every named solution of every solver is drawn.
+    ``outputs`` maps solver name -> :class:`.SolverOutput`; every named solution of every solver is drawn.
     ``metrics`` is the metrics.json content (solution name -> metrics), shown as tables; it may be empty.
-    The error series against ``run.reference`` come from :func:`skinav_graph.evaluate.evaluate` over the
+    The error series against ``run.reference`` come from :func:`skinav_graph.evaluate.scoring.evaluate` over the
     run's motion window and outages, with ``evaluation`` as its options (``estimate_boresight``,
     ``estimate_time_offset``, ``max_time_offset_s``, ``interpolation``); when None they are inferred per
-    solution from its metrics entry (:func:`evaluation_options`) so that the plots show what metrics.json
+    solution from its metrics entry (:func:`skinav_graph.evaluate.scoring.evaluation_options`) so that the plots show what metrics.json
     scored. ``evaluations`` (solution name -> Evaluation, as the pipeline computed them) are used as they are
     instead. The file is written under a temporary name in the same folder and renamed when complete.
     """
@@ -246,6 +270,7 @@ class _Writer:
         self._map()
         self._errors()
         self._innovations()
+        self._raw_gnss()
         self._events()
         self._summary()
 
@@ -397,6 +422,9 @@ class _Writer:
             for inn in out.innovations:
                 if len(inn) == 0:
                     continue
+                if inn.kind in RAW_GNSS_KINDS and inn.label is not None:
+                    self._raw_innovations(solver, inn)
+                    continue
                 for j, axis in enumerate(_innovation_axes(inn.kind, inn.residual.shape[1])):
                     path = f"ts/innovations/{inn.kind}/{axis}/{s}"
                     self._with_band(path, inn.t_s, inn.residual[:, j], inn.sigma[:, j], solver, color)
@@ -407,6 +435,116 @@ class _Writer:
                                                         markers=["cross"], marker_sizes=[4.0]), static=True)
                         self.rec.send_columns(p, indexes=self._index(inn.t_s[bad]),
                                               columns=rr.Scalars.columns(scalars=inn.residual[bad, j]))
+
+    def _raw_innovations(self, solver: str, inn) -> None:
+        """One series per satellite (their σ differ: no common band), the rejected ones as points."""
+        rr = self.rr
+        base = f"ts/innovations/{inn.kind}/r/{rr.escape_entity_path_part(solver)}"
+        for sat in sorted(set(inn.label.tolist()), key=satellite_order):
+            m = inn.label == sat
+            color = _SYSTEM_COLORS.get(sat[0], _PALETTE[0])
+            self._series(f"{base}/{sat}", inn.t_s[m], inn.residual[m, :1], [sat], [color], [1.0])
+        bad = ~inn.accepted
+        if bad.any():
+            p = f"{base}_rejected"
+            self.rec.log(p, rr.SeriesPoints(colors=[_GNSS_COLORS["rejected"]], names=[f"{solver} rejected"],
+                                            markers=["cross"], marker_sizes=[4.0]), static=True)
+            self.rec.send_columns(p, indexes=self._index(inn.t_s[bad]),
+                                  columns=rr.Scalars.columns(scalars=inn.residual[bad, :1]))
+            what = inn.kind.replace("_", " ")
+            self.notes += [(float(t), f"{solver}: {sat} {what} rejected by the gate", "WARN")
+                           for t, sat in zip(inn.t_s[bad], inn.label[bad])]
+
+    def _raw_gnss(self) -> None:
+        """Satellites used along the course and against time, the masked sky, the sky plot, the receiver clock."""
+        rr, rec, run = self.rr, self.rec, self.run
+        use = satellite_use_by_solver(dict(self.outputs))
+        sections = masked_sections(run)
+        for w in sections:
+            keep = "all the mask leaves" if w.keep is None else f"{w.keep} satellites kept"
+            self.notes += [(w.start_s, f"masked sky starts ({w.duration_s:g} s, {keep})", "WARN"),
+                           (w.end_s, "masked sky ends", "INFO")]
+        windows = {"masked": sections}
+        if use:
+            windows["few"] = few_satellite_windows(next(iter(use.values())))
+        path_name = next(iter(self.outputs.values())).final if self.outputs else None
+        path = self.trajectories[path_name] if path_name in self.trajectories else self.run.reference
+        if path is not None:
+            for kind, ws in windows.items():
+                strips = [path.pos_n[w.contains(path.t_s)] for w in ws]
+                strips = [x for x in strips if len(x) > 1]
+                if not strips:
+                    continue
+                name = "masked" if kind == "masked" else "few_satellites"
+                rec.log(f"world/sky/{name}", rr.LineStrips3D([enu_from_ned(x) for x in strips],
+                                                            colors=[_faded(_SKY_COLORS[kind], 160)],
+                                                            radii=[rr.Radius.ui_points(9.0)]), static=True)
+                rec.log(f"map/sky/{name}", rr.GeoLineStrings(
+                    lat_lon=[np.column_stack(run.frame.to_geodetic(x)[:2]) for x in strips],
+                    colors=[_faded(_SKY_COLORS[kind], 160)], radii=[rr.Radius.ui_points(9.0)]), static=True)
+        for solver, u in use.items():
+            s = rr.escape_entity_path_part(solver)
+            t, used, rej = counts_with_gaps(u)
+            color = self.colors.get(self.outputs[solver].final, _PALETTE[0])
+            for what, vals in (("used", used), ("rejected", rej)):
+                p = f"ts/satellites/{what}/{s}"
+                rec.log(p, rr.SeriesLines(colors=[color if what == "used" else _GNSS_COLORS["rejected"]],
+                                          names=[f"{solver} {what}"], widths=[1.5],
+                                          interpolation_mode=rr.components.InterpolationMode.StepAfter), static=True)
+                rec.send_columns(p, indexes=self._index(t), columns=rr.Scalars.columns(scalars=vals.astype(float)))
+            traj = self.outputs[solver].trajectory
+            pos = np.column_stack([np.interp(t, traj.t_s, traj.pos_n[:, i]) for i in range(3)])
+            cols = np.array([(255, 30, 30) if n < FIX_MIN_SATELLITES else (255, 150, 0) if n < 6 else (40, 210, 80)
+                             for n in used], np.uint8)
+            labels = [f"{int(n)} sat" for n in used]
+            rec.log(f"world/satellites/{s}", rr.Points3D(enu_from_ned(pos), colors=cols, labels=labels,
+                                                         show_labels=False, radii=[rr.Radius.ui_points(4.0)]),
+                    static=True)
+            lat, lon, _ = run.frame.to_geodetic(pos)
+            rec.log(f"map/satellites/{s}", rr.GeoPoints(lat_lon=np.column_stack([lat, lon]), colors=cols,
+                                                        radii=[rr.Radius.ui_points(4.0)]), static=True)
+        self._sky(next(iter(use.values())) if use else None)
+        for solver, out in self.outputs.items():
+            ck = out.clock
+            if ck is None or not len(ck.t_s):
+                continue
+            s = rr.escape_entity_path_part(solver)
+            color = self.colors.get(out.final, _PALETTE[0])
+            line = np.polyval(np.polyfit(ck.t_s, ck.bias_m, 1), ck.t_s) if len(ck.t_s) > 1 else ck.bias_m
+            self._with_band(f"ts/clock/bias/{s}", ck.t_s, ck.bias_m, ck.bias_sigma_m, solver, color)
+            self._with_band(f"ts/clock/bias_detrended/{s}", ck.t_s, ck.bias_m - line, ck.bias_sigma_m, solver, color)
+            self._with_band(f"ts/clock/drift/{s}", ck.t_s, ck.drift_mps, ck.drift_sigma_mps, solver, color)
+            self.notes += [(float(tj), f"{solver}: receiver clock jump of {step:+.0f} m taken out", "WARN")
+                           for tj, step in ck.jumps]
+
+    def _sky(self, use) -> None:
+        """The sky plot as a 2D view: zenith at the origin, north up (Rerun's 2D y axis points down), radius
+        90° − elevation; each satellite's track static, its position per epoch with the solver's use of it."""
+        rr, rec = self.rr, self.rec
+        tracks = sky_tracks(self.run, use)
+        if tracks is None:
+            return
+        ring = np.radians(np.arange(0.0, 361.0, 5.0))
+        rec.log("sky/grid", rr.LineStrips2D([np.column_stack([r * np.sin(ring), -r * np.cos(ring)]) for r in (30, 60, 90)]
+                                            + [[[0, -90], [0, 90]], [[-90, 0], [90, 0]]],
+                                            colors=[(90, 90, 90)], radii=[rr.Radius.ui_points(0.7)]), static=True)
+        rec.log("sky/grid/labels", rr.Points2D([[0, -97], [97, 0], [0, 97], [-97, 0], [0, -30], [0, -60]],
+                                               labels=["N", "E", "S", "W", "60°", "30°"], colors=[(200, 200, 200)],
+                                               radii=[rr.Radius.ui_points(0.5)]), static=True)
+        xy = np.column_stack([(90.0 - tracks.elevation_deg) * np.sin(np.radians(tracks.azimuth_deg)),
+                              -(90.0 - tracks.elevation_deg) * np.cos(np.radians(tracks.azimuth_deg))]).astype(np.float32)
+        for sat in tracks.satellites:
+            m = tracks.sat == sat
+            rec.log(f"sky/tracks/{sat}", rr.LineStrips2D([xy[m]], colors=[_faded(_SYSTEM_COLORS.get(sat[0], (200, 200, 200)), 110)],
+                                                         radii=[rr.Radius.ui_points(1.0)]), static=True)
+        colors = np.array([_SKY_COLORS["not_used"] if st == NOT_USED else _GNSS_COLORS["rejected"] if st == REJECTED
+                           else _SYSTEM_COLORS.get(x[0], (200, 200, 200)) for x, st in zip(tracks.sat, tracks.status)],
+                          np.uint8)
+        t_ep, start = np.unique(tracks.t_s, return_index=True)
+        lengths = np.diff(np.append(start, len(tracks)))
+        rec.send_columns("sky/satellites", indexes=self._index(t_ep),
+                         columns=rr.Points2D.columns(positions=xy, colors=colors, labels=tracks.sat.tolist(),
+                                                     radii=np.full(len(tracks), 3.0, np.float32)).partition(lengths))
 
     def _events(self) -> None:
         rr, rec, run = self.rr, self.rec, self.run
@@ -460,6 +598,11 @@ def summary_markdown(run: Run, outputs: dict[str, SolverOutput], metrics: dict) 
         rej = ", ".join(f"{inn.kind} {int((~inn.accepted).sum())}" for inn in out.innovations)
         lines.append(f"- solver **{solver}**: solutions {', '.join(out.solutions)} (final {out.final})"
                      f"{'; ' + timing if timing else ''}{'; rejected ' + rej if rej else ''}")
+        use = out.satellite_use()
+        if use is not None:
+            lines.append(f"  - raw GNSS: {use.describe()}")
+        if out.clock is not None:
+            lines.append(f"  - {out.clock.describe()}")
     titles = {"rms": "RMS", "max": "maximum |error|", "outage_max": "maximum |error| inside outages",
               "imu_gap_max": "maximum |error| inside IMU gaps", "norm_rms": "RMS of error/σ"}
     for table, title in titles.items():
@@ -532,6 +675,14 @@ def _blueprint(run: Run, outputs: dict[str, SolverOutput], solutions: dict):
         cells = [(k, a) for k, axes in kinds.items() for a in axes]
         tabs.append(grid([ts(f"ts/innovations/{k}/{a}", f"{k} {a} [{INNOVATION_UNITS.get(k, '')}]", legend=(i == 0))
                           for i, (k, a) in enumerate(cells)], "innovations"))
+    if satellite_use_by_solver(dict(outputs)):
+        tabs.append(rrb.Vertical(rrb.Spatial2DView(origin="sky", name="sky (zenith at the centre, north up)"),
+                                 ts("ts/satellites", "satellites used / rejected"), row_shares=[3, 2],
+                                 name="satellites"))
+    if any(o.clock is not None for o in outputs.values()):
+        tabs.append(rrb.Vertical(ts("ts/clock/bias", "receiver clock bias [m]"),
+                                 ts("ts/clock/bias_detrended", "bias − straight line [m]", legend=False),
+                                 ts("ts/clock/drift", "drift [m/s]", legend=False), name="clock"))
     tabs.append(rrb.Vertical(rrb.TextDocumentView(origin="summary/metrics", name="summary"),
                              rrb.TextLogView(origin="events/log", name="events"), name="summary"))
     return rrb.Blueprint(rrb.Horizontal(scene, rrb.Tabs(*tabs), column_shares=[3, 2]), collapse_panels=False)

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Mapping
 
-from ..errors import InputFileError
+from ..core.errors import InputFileError
 
 WEB_VIEWER_URL = "https://app.rerun.io"
 
@@ -36,7 +36,7 @@ def find_recording(target: Path) -> Path:
 
 
 def check_recording(path: Path) -> None:
-    """Raise :class:`InputFileError` unless ``path`` is a readable Rerun recording with a recording store."""
+    """Raise :class:`.InputFileError` unless ``path`` is a readable Rerun recording with a recording store."""
     import rerun as rr
     import warnings
 
@@ -77,7 +77,7 @@ def view(target: Path) -> int:
     """Open ``target`` (a .rrd file or a solve output folder holding one) in the Rerun viewer.
 
     Returns the viewer's exit status, or 0 after printing how to open the file where no viewer can start.
-    Raises :class:`InputFileError` for a missing or unreadable file, or a folder with no or several .rrd files.
+    Raises :class:`.InputFileError` for a missing or unreadable file, or a folder with no or several .rrd files.
     """
     path = find_recording(Path(target))
     if not display_available():
