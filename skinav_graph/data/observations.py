@@ -240,6 +240,12 @@ class GnssObservations:
         return self.range_rate_mps + C_MPS * self.sat_clock_drift_sps
 
     @property
+    def corrected_carrier_m(self) -> np.ndarray:
+        """carrier + c·sat_clock + iono − tropo ≈ |sat_pos − r_rcv| + c·dt_rcv(system) + λN (the ionosphere advances
+        the carrier as much as it delays the code; NaN where the carrier was invalid)."""
+        return self.carrier_m + C_MPS * self.sat_clock_s + self.iono_m - self.tropo_m
+
+    @property
     def cycles(self) -> np.ndarray:
         """The carrier phase in cycles (NaN where invalid)."""
         return self.carrier_m / self.wavelength_m

@@ -13,13 +13,14 @@ from .samples import Trajectory, _array, _times
 from ..core.errors import DataError
 
 # Measurement kinds that solvers report innovations for.
-INNOVATION_KINDS = ("gnss_pos", "gnss_vel", "mag", "zupt", "pseudorange", "range_rate")
+INNOVATION_KINDS = ("gnss_pos", "gnss_vel", "mag", "zupt", "pseudorange", "range_rate", "carrier")
 # Component names and units of each kind (GNSS and ZUPT in n = N, E, D; the magnetometer in the body frame; a
 # raw GNSS measurement is one number per satellite, ``label`` naming it).
 INNOVATION_AXES = {"gnss_pos": ("n", "e", "d"), "gnss_vel": ("n", "e", "d"), "mag": ("x", "y", "z"),
-                   "zupt": ("n", "e", "d"), "pseudorange": ("r",), "range_rate": ("r",)}
+                   "zupt": ("n", "e", "d"), "pseudorange": ("r",), "range_rate": ("r",),
+                   "carrier": ("r",)}
 INNOVATION_UNITS = {"gnss_pos": "m", "gnss_vel": "m/s", "mag": "uT", "zupt": "m/s", "pseudorange": "m",
-                    "range_rate": "m/s"}
+                    "range_rate": "m/s", "carrier": "m"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,7 +213,8 @@ class ReceiverClock:
 
 # the clock in metres is c times the clock in seconds (nav.satellites.C_MPS, not imported here: it loads pyrtklib5)
 C_LIGHT_MPS = 299792458.0
-RAW_GNSS_KINDS = ("pseudorange", "range_rate")      # the innovation kinds whose rows are one satellite each
+# the innovation kinds whose rows are one satellite each (carrier: its time difference from the previous epoch)
+RAW_GNSS_KINDS = ("pseudorange", "range_rate", "carrier")
 
 
 @dataclass(frozen=True, eq=False)

@@ -51,6 +51,7 @@ class ErrorModel:
     off: int | None = None         # frame offset of the GNSS fixes from the pseudoranges' frame (3, NED m)
     sat_bias: int | None = None    # first of one slowly varying pseudorange error per satellite (m, raw_gnss.satellites)
     couplings: tuple[tuple[int, int], ...] = ()   # (i, j): state i integrates state j (ẋ_i = x_j + …)
+    clk_prev: int | None = None    # the clock bias at the last raw epoch: a clone for the carrier's time difference
 
     def nominal(self, xb: np.ndarray, i: int | None, size: int = 1):
         """The nominal value of an optional state (0 or zeros when the model has none)."""

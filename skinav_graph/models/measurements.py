@@ -306,6 +306,44 @@ def range_rate_residual(x: tuple, xb: np.ndarray, m: ErrorModel, raw, rows, omeg
     return nu, H
 
 
+def carrier_residual(x: tuple, x_prev: tuple, xb: np.ndarray, m: ErrorModel, raw, rows, dt_s: float,
+                     dt_prev_s: float, disp_l: np.ndarray, interval_s: float,
+                     force_moment_l: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Δφ_c − (|r_sat − A| − |r_sat' − A'| + b − b') of ``rows``: the carrier's time difference from the previous
+    raw epoch (primed) to this one. A is the antenna at IMU time + ``dt_s`` (state ``x``), A' the antenna then:
+    A minus the nominal displacement ``disp_l`` (∫v dt between the two IMU samples, l frame) and the lever arm's
+    turn (``x_prev`` the state at the earlier sample, ``dt_prev_s`` its epoch's offset); b' is the clock clone
+    ``clk_prev``. The error of A' is that of A less ∫δv dt: δv Δt (``interval_s``) less ∫(s − t') δa(s) ds,
+    δa = −[f×]δφ − R δb_a, which with ``force_moment_l`` F = ∫(s − t') f(s) ds (l frame, m) is −[F×]δφ −
+    R δb_a Δt²/2 — in a slalom turn (f ~ 20 m/s²) the attitude error's share is millimetres over half a second,
+    the size of the carrier's noise. The error state then is taken as the one now (δφ, δv, δb; its own change
+    over a second is below that), the motion itself is the strapdown's."""
+    dtg = m.nominal(xb, m.dtg)
+    arm = raw.lever_arm_b_m
+    r_ant, R_el, ra = antenna_ecef(x, arm, dt_s + dtg)
+    ra_p = R_of(x_prev) @ arm
+    v, v_p = np.array(x[3:6]), np.array(x_prev[3:6])
+    r_prev = r_ant - R_el @ (disp_l + v * (dt_s + dtg) - v_p * (dt_prev_s + dtg) + ra - ra_p)
+    d, u_e, u_p = raw.predict_carrier_delta(rows, r_ant, r_prev)
+    ul, ul_p = u_e @ R_el, u_p @ R_el
+    nu = raw.carrier_delta_m[rows] - (d + xb[m.clk] - xb[m.clk_prev])
+    H = np.zeros((len(rows), m.n))
+    H[:, 0:3] = -(ul - ul_p)
+    # δv moves A by δv (dt + δt_g), A' by δv (dt' + δt_g) and less δv Δt (the displacement's error)
+    H[:, 3:6] = -ul * (dt_s + dtg) - ul_p * (interval_s - dt_prev_s - dtg)
+    H[:, 6:9] = ul @ skew3(ra) - ul_p @ skew3(ra_p)
+    if force_moment_l is not None:
+        H[:, 6:9] -= ul_p @ skew3(np.asarray(force_moment_l, float))
+        Hb = -0.5 * interval_s ** 2 * (ul_p @ R_of(x))
+        for i in m.ba:
+            H[:, i:i + 3] = Hb
+    H[:, m.clk] = 1.0
+    H[:, m.clk_prev] = -1.0
+    if m.dtg is not None:
+        H[:, m.dtg] = -(ul @ v - ul_p @ v_p)
+    return nu, H
+
+
 # ------------------------------------------------------------------------------------------------- objects
 class FilterMeasurement:
     """One measurement type as the error-state filter consumes it (the base: no events, no groups)."""
@@ -658,7 +696,7 @@ class Realignment(FilterMeasurement):
         return [Group(self.kind, tj, nu, H, np.where(keep, lam, 1.0), None, record=False)]
 
 
-def _raw_events(ctx) -> dict[int, list[tuple[int, float]]]:
+def raw_events(ctx) -> dict[int, list[tuple[int, float]]]:
     """{IMU sample: [(raw epoch index, dt_off)]}: each raw GNSS epoch at the IMU sample nearest it."""
     raw, t, start, n = ctx.problem.raw, ctx.t, ctx.start, len(ctx.t)
     half = 0.5 * float(np.median(np.diff(t)))
@@ -680,7 +718,7 @@ class _PerSatellite(FilterMeasurement):
     values = variances = gate = ""            # RawGnssModel attribute names
 
     def __init__(self, ctx):
-        self.events = _raw_events(ctx)
+        self.events = raw_events(ctx)
 
     def event_samples(self) -> set[int]:
         return set(self.events)
@@ -735,10 +773,66 @@ class RangeRate(_PerSatellite):
         return range_rate_residual(x, xb, m, ctx.problem.raw, rows, omega, dt_s=dt_off, accel_l=accel_l)
 
 
+class Carrier(FilterMeasurement):
+    """Each satellite's carrier, time-differenced from the previous raw epoch of its unbroken arc
+    (:func:`carrier_residual`): the change of range to millimetres, a precise velocity. The receiver clock's
+    increment over the interval is b − b' (the clone ``clk_prev``); a cycle slip the receiver did not flag is
+    screened first on the epoch's residuals with their median (the clock increment) taken out, against the noise
+    and the predicted velocity's share of S — the shared first-pass rule, as the graph's — then gated on its NIS."""
+
+    kind = "carrier"
+
+    @staticmethod
+    def used(problem) -> bool:
+        return problem.raw is not None and bool(np.isfinite(problem.raw.carrier_delta_m).any())
+
+    def __init__(self, ctx):
+        self.events = raw_events(ctx)
+        self.at = {e: (j, off) for j, evs in self.events.items() for e, off in evs}
+        raw = ctx.problem.raw
+        self.epoch_of_row = np.repeat(np.arange(len(raw)), raw.epoch_stop - raw.epoch_start)
+
+    def event_samples(self) -> set[int]:
+        return set(self.events)
+
+    def groups(self, ctx, j, x, x_prev, P, xb, ba, bg, states):
+        raw, m = ctx.problem.raw, ctx.model
+        z = raw.carrier_delta_m
+        out = []
+        for e, dt_off in self.events.get(j, ()):
+            rows = np.array([r for r in raw.rows(e) if math.isfinite(z[r])], int)
+            if not rows.size:
+                continue
+            p = int(self.epoch_of_row[raw.carrier_prev_row[rows[0]]])
+            if p not in self.at or not ctx.start <= self.at[p][0] < j:
+                continue
+            j_p, dt_p = self.at[p]
+            seg = np.array([st[3:6] for st in states[j_p - ctx.start:]] + [x[3:6]], float)
+            dts = np.asarray(ctx.dt_list[j_p + 1:j + 1], float)
+            disp = (0.5 * (seg[:-1] + seg[1:]) * dts[:, None]).sum(axis=0)
+            dt_ep = float(raw.t_s[e] - raw.t_s[p])
+            # ∫(s − t') f ds = v Δt − ∫v ds − g Δt²/2 (by parts, f = v̇ − g; the Coriolis term is µm)
+            g_l = np.array([0.0, 0.0, normal_gravity_scalar(x[0], x[2])])
+            moment = seg[-1] * dt_ep - disp - 0.5 * dt_ep ** 2 * g_l
+            nu, H = carrier_residual(x, states[j_p - ctx.start], xb, m, raw, rows, dt_off, dt_p, disp, dt_ep,
+                                     moment)
+            var = raw.var_cp_m2[rows]
+            gate = np.full(rows.size, raw.gate_cp)
+            if rows.size >= 2:
+                Hn = H.copy()
+                Hn[:, [m.clk, m.clk_prev]] = 0.0
+                s_pred = np.einsum("ij,jk,ik->i", Hn, P, Hn)
+                gate[(nu - np.median(nu)) ** 2 / (var + s_pred) > raw.gate_cp] = -1.0
+            t = ctx.t_list[j] + dt_off
+            out.extend(Group(self.kind, t, nu[q:q + 1], H[q:q + 1], var[q:q + 1], float(gate[q]),
+                             label=str(raw.sat[r])) for q, r in enumerate(rows))
+        return out
+
+
 # The error-state filter's measurements, in the order each epoch applies them. A new measurement type is a class
 # above and its place here.
 FILTER_MEASUREMENTS: tuple[type[FilterMeasurement], ...] = (
-    Realignment, ZeroVelocity, ZeroRotation, GnssPosition, GnssVelocity, Magnetometer, Pseudorange, RangeRate)
+    Realignment, ZeroVelocity, ZeroRotation, GnssPosition, GnssVelocity, Magnetometer, Pseudorange, RangeRate, Carrier)
 
 
 def filter_measurements(ctx) -> list[FilterMeasurement]:

@@ -52,6 +52,9 @@ from ..nav.satellites import C_MPS, choose_signals, single_point_solution
 from .raw_gnss_settings import RawGnssModelSettings
 
 MS_M = C_MPS * 1e-3          # one millisecond of clock, in metres
+# the carrier is time-differenced only between epochs this close: both solvers treat the antenna's motion in between
+# as the IMU's (the EKF its velocity error as constant over the interval)
+MAX_CARRIER_GAP_S = 2.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,8 +75,11 @@ class RawGnssModel:
     system_index: np.ndarray         # (M,)
     pseudorange_m: np.ndarray        # (M,) corrected, clock jumps taken out; NaN where not used
     range_rate_mps: np.ndarray       # (M,) corrected; NaN where not used
+    carrier_delta_m: np.ndarray      # (M,) corrected carrier minus the same arc's at the previous epoch; NaN: none
+    carrier_prev_row: np.ndarray     # (M,) the row of that previous epoch (−1: none)
     var_pr_m2: np.ndarray            # (M,)
     var_rr_m2ps2: np.ndarray         # (M,)
+    var_cp_m2: np.ndarray            # (M,) of the carrier's time difference
     sat_pos_ecef_m: np.ndarray       # (M, 3)
     sat_vel_ecef_mps: np.ndarray     # (M, 3)
     elevation_rad: np.ndarray        # (M,)
@@ -86,6 +92,7 @@ class RawGnssModel:
     lever_arm_b_m: np.ndarray
     gate_pr: float
     gate_rr: float
+    gate_cp: float
     estimate_frame_offset: bool
     use_pseudorange: bool
     counts: dict
@@ -110,6 +117,14 @@ class RawGnssModel:
         Phi = np.array([[1.0, dt_s], [0.0, 1.0]])
         Q = np.array([[qb * dt + qd * dt ** 3 / 3.0, qd * dt ** 2 / 2.0], [qd * dt ** 2 / 2.0, qd * dt]])
         return Phi, Q
+
+    def predict_carrier_delta(self, rows, r_ant_ecef: np.ndarray, r_ant_prev_ecef: np.ndarray):
+        """(change of geometric range from the previous epoch to this one (m), lines of sight at this epoch and at
+        the previous one) of ``rows``, the antenna at ``r_ant_ecef`` now and ``r_ant_prev_ecef`` then."""
+        prev = self.carrier_prev_row[rows]
+        rng, u, _ = self.predict(rows, r_ant_ecef)
+        rng_p, u_p, _ = self.predict(prev, r_ant_prev_ecef)
+        return rng - rng_p, u, u_p
 
     def predict(self, rows, r_ant_ecef: np.ndarray, v_ant_ecef: np.ndarray | None = None):
         """Geometric range (m), line of sight (unit, antenna to satellite, ECEF) and range rate u·(v_sat − v_ant)
@@ -159,7 +174,8 @@ def raw_gnss_model(obs: GnssObservations, frame: LocalFrame, lever_arm_b_m, sett
                 last = t
         idx = idx[np.isin(t_rows, keep_ep)]
         t_rows = obs.t_s[idx]
-    sub = obs.select(np.isin(np.arange(len(obs)), idx))       # rows in the same (time, sat) order
+    sub_rows = np.sort(idx)                                    # sub's rows in obs
+    sub = obs.select(sub_rows)                                 # rows in the same (time, sat) order
     systems = tuple(x for x in s.systems if (sub.system == x).any())
     spp = single_point_solution(sub, systems=systems, elevation_mask_deg=s.elevation_mask_deg)
     t_ep, start, stop = sub.epochs()
@@ -197,6 +213,9 @@ def raw_gnss_model(obs: GnssObservations, frame: LocalFrame, lever_arm_b_m, sett
     var_pr = (s.pseudorange_sigma_m ** 2 * elev_factor * w + sub.sat_var_m2 + (0.3 * sub.iono_m) ** 2
               + (0.1 * sub.tropo_m) ** 2) * infl
     var_rr = s.range_rate_sigma_mps ** 2 * elev_factor * w     # white: no multipath correlation to speak of
+    cp_delta, cp_prev, var_cp = _carrier_deltas(obs, sub, sub_rows, start, stop, shift_rows,
+                                                s.carrier_sigma_m ** 2 * elev_factor * w, s.use_carrier,
+                                                s.carrier_drift_sigma_mps)
     first = int(good[0])
     isb0 = np.array([np.nan_to_num(spp.clock_m[first, k] - b[first]) for k in range(1, len(systems))])
     estimate_offset = fixes_used and s.frame_offset in ("auto", "estimate")
@@ -205,14 +224,58 @@ def raw_gnss_model(obs: GnssObservations, frame: LocalFrame, lever_arm_b_m, sett
     satellites = tuple(sorted(set(sub.sat.tolist())))
     sat_index = np.searchsorted(np.array(satellites), sub.sat)
     counts = {"epochs": int(len(t_ep)), "rows": int(len(sub)), "clock_jumps": len(jumps),
+              "carrier_deltas": int(np.isfinite(cp_delta).sum()),
               "satellites": int(len(set(sub.sat.tolist()))), "epochs_read": int(len(np.unique(obs.t_s)))}
     return RawGnssModel(
         settings=s, t_s=np.asarray(t_ep, float) - epoch_gpst_unix_s, epoch_start=start, epoch_stop=stop, sat=sub.sat,
         sat_index=sat_index, satellites=satellites,
         system_index=sys_index, pseudorange_m=pr if use_pr else np.full(len(sub), np.nan), range_rate_mps=rr,
+        carrier_delta_m=cp_delta, carrier_prev_row=cp_prev, var_cp_m2=var_cp,
         var_pr_m2=var_pr, var_rr_m2ps2=var_rr, sat_pos_ecef_m=sub.sat_pos_ecef_m, sat_vel_ecef_mps=sub.sat_vel_ecef_mps,
         elevation_rad=sub.elevation_rad, systems=systems, clock_bias0_m=float(b[first] - shift[first]),
         clock_drift0_mps=float(np.nan_to_num(dft[first])), isb0_m=isb0, clock_jumps=tuple(jumps), frame=frame,
         lever_arm_b_m=np.asarray(lever_arm_b_m, float), gate_pr=chi2_quantile(gate_probability, 1),
-        gate_rr=chi2_quantile(gate_probability, 1), estimate_frame_offset=estimate_offset, use_pseudorange=use_pr,
+        gate_rr=chi2_quantile(gate_probability, 1), gate_cp=chi2_quantile(gate_probability, 1),
+        estimate_frame_offset=estimate_offset, use_pseudorange=use_pr,
         counts=counts)
+
+
+def _carrier_deltas(obs: GnssObservations, sub: GnssObservations, sub_rows: np.ndarray, start: np.ndarray,
+                    stop: np.ndarray, shift_rows: np.ndarray, var_rows: np.ndarray, use: bool,
+                    drift_sigma_mps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Δφ (M,), the previous row (M,), var Δφ (M,)) of the rows of ``sub`` whose satellite was tracked on the same
+    signal at the previous epoch of ``sub`` with an unbroken carrier: no loss-of-lock or half-cycle flag and no
+    invalid carrier on any epoch of ``obs`` in between (epochs the decimation dropped included), and a lock time,
+    where known, covering the interval. The clock jumps taken out of the pseudoranges are taken out of the
+    carrier too (receivers step both). Neither row may carry a flag: a half cycle unresolved at the earlier one
+    is taken out by the receiver once resolved."""
+    M = len(sub)
+    delta, prev, var = np.full(M, np.nan), np.full(M, -1, np.int64), np.full(M, np.nan)
+    if not use or len(start) < 2:
+        return delta, prev, var
+    carrier = sub.corrected_carrier_m - shift_rows
+    # breaks of each (satellite, signal) sequence of the full record, counted cumulatively in its time order
+    order = np.lexsort((obs.t_s, obs.signal, obs.sat))
+    pos = np.empty(len(obs), np.int64)
+    pos[order] = np.arange(len(obs))
+    broken = (obs.slip | ~np.isfinite(obs.carrier_m))[order]
+    cum = np.cumsum(broken)
+    t = sub.t_s
+    for e in range(1, len(start)):
+        a0, a1, b0, b1 = start[e - 1], stop[e - 1], start[e], stop[e]
+        dt = t[b0] - t[a0]
+        if dt > MAX_CARRIER_GAP_S:
+            continue
+        before = {(sub.sat[i], sub.signal[i]): i for i in range(a0, a1)}
+        for i in range(b0, b1):
+            j = before.get((sub.sat[i], sub.signal[i]))
+            if j is None or not (math.isfinite(carrier[i]) and math.isfinite(carrier[j])):
+                continue
+            oi, oj = sub_rows[i], sub_rows[j]
+            if cum[pos[oi]] - cum[pos[oj]] > 0 or obs.slip[oj]:    # a flag then: maybe a half cycle since resolved
+                continue
+            if math.isfinite(sub.lock_s[i]) and sub.lock_s[i] < dt - 1e-3:
+                continue
+            delta[i], prev[i] = carrier[i] - carrier[j], j
+            var[i] = var_rows[i] + var_rows[j] + (drift_sigma_mps * dt) ** 2
+    return delta, prev, var

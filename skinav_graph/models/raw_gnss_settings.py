@@ -29,6 +29,16 @@ class RawGnssModelSettings:
                                           doc="range-rate (Doppler) noise at the zenith")
     cn0_weighting: bool = setting(True, doc="variances × 10^((45 − C/N0)/10) below 45 dB-Hz")
     use_range_rate: bool = setting(True, doc="use the Doppler range rates (velocity and clock drift)")
+    use_carrier: bool = setting(True, doc="use the carrier phase, time-differenced between consecutive epochs of "
+                                          "one unbroken arc (the change of range to mm: a precise velocity "
+                                          "that needs no ambiguity)")
+    carrier_sigma_m: float = setting(0.003, unit="m", range=(1e-4, None),
+                                     doc="carrier-phase noise at the zenith per epoch (carrier multipath "
+                                         "included); a time difference has twice its variance")
+    carrier_drift_sigma_mps: float = setting(0.002, unit="m/s", range=(0.0, None),
+                                             doc="change of the atmosphere's delay per second that the broadcast "
+                                                 "models miss (the ionosphere's, mainly), in the carrier's time "
+                                                 "difference")
     correlation_s: float = setting(2.0, unit="s", range=(0.0, None),
                                    doc="correlation time of the pseudorange errors (multipath, broadcast-model "
                                        "residuals): variances × (1 + ρ)/(1 − ρ), ρ = exp(−Δt/τ); 0: white")

@@ -31,7 +31,7 @@ from ..core.errors import DataError
 from ..evaluate import ERROR_KEYS, ERROR_UNITS, Evaluation, GateSplits, PointEvaluation, course_kinematics
 from ..evaluate.sky import (FIX_MIN_SATELLITES, NOT_USED, PARTLY_REJECTED, REJECTED, USED, SkyWindow, counts_with_gaps,
                             few_satellite_windows, masked_sections, satellite_order, satellite_use_by_solver, sky_tracks)
-from ..data.solution import C_LIGHT_MPS, INNOVATION_AXES, INNOVATION_UNITS, SolverOutput
+from ..data.solution import C_LIGHT_MPS, INNOVATION_AXES, INNOVATION_UNITS, RAW_GNSS_KINDS, SolverOutput
 from ..data.solution import innovation_definition
 from ..nav.signals import moving_mean
 
@@ -724,7 +724,7 @@ def sky_figure(run: Run, outputs: Mapping[str, SolverOutput]) -> Figure:
     bx.barh(y, n_rej, left=n_used, color="black", height=0.75, label="rejected (every measurement)")
     bx.barh(y, n_not, left=n_used + n_rej, color="0.8", height=0.75, label="not used")
     counts = use[solver].counts if use else {}
-    short = {"pseudorange": "PR", "range_rate": "RR"}
+    short = {"pseudorange": "PR", "range_rate": "RR", "carrier": "CP"}
     for yi, x, total in zip(y, sats, n_used + n_rej + n_not):     # the measurements rejected, per kind
         rej = [f"{short.get(k, k)} {c['rejected']}" for k, c in counts.get(x, {}).items() if c["rejected"]]
         if rej:
@@ -745,14 +745,13 @@ def sky_figure(run: Run, outputs: Mapping[str, SolverOutput]) -> Figure:
 def satellite_residuals_figure(run: Run, outputs: Mapping[str, SolverOutput], solver: str | None = None) -> Figure:
     """Per satellite (rows, by constellation) against time: the raw GNSS residuals of one tightly coupled solver
     (default: the first) as residual/σ in colour (σ its own definition: a filter's √S, a smoother's σ_meas),
-    rejected ones as black ×, pseudorange and range rate side by side; a satellite's gap is an epoch it was not
+    rejected ones as black ×, pseudorange, range rate and carrier difference side by side; a satellite's gap is an epoch it was not
     used (not tracked, masked, below the elevation mask). Axes ids ``residuals_<kind>``."""
     from matplotlib.colors import TwoSlopeNorm
     use = _raw_use(outputs)
     solver = solver or next(iter(use))
     out = outputs[solver]
-    kinds = [inn for inn in out.innovations if inn.kind in ("pseudorange", "range_rate") and inn.label is not None
-             and len(inn)]
+    kinds = [inn for inn in out.innovations if inn.kind in RAW_GNSS_KINDS and inn.label is not None and len(inn)]
     sats = sorted(use[solver].satellites, key=satellite_order)
     row = {x: i for i, x in enumerate(sats[::-1])}
     windows = masked_sky_windows(run, outputs)
@@ -761,7 +760,8 @@ def satellite_residuals_figure(run: Run, outputs: Mapping[str, SolverOutput], so
     what, sig = innovation_definition(solver)
     norm = TwoSlopeNorm(vmin=-SIGMA_SCALE, vcenter=0.0, vmax=SIGMA_SCALE)
     sc = None
-    titles = {"pseudorange": "pseudorange", "range_rate": "range rate (Doppler)"}
+    titles = {"pseudorange": "pseudorange", "range_rate": "range rate (Doppler)",
+              "carrier": "carrier (time-differenced)"}
     for ax, inn in zip(axes[0], kinds):
         ax.set_gid(f"residuals_{inn.kind}")
         yy = np.array([row[str(x)] for x in inn.label])

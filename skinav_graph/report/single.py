@@ -27,7 +27,7 @@ from ..core.errors import DataError
 from ..evaluate import (ERROR_KEYS, ERROR_UNITS, CourseAnalysis, Evaluation, GateSplits, PhaseTable, TurnSettings,
                         analyse_run, evaluate_points, evaluate_solutions, evaluation_options, gate_splits,
                         point_reference)
-from ..data.solution import SolverOutput
+from ..data.solution import RAW_GNSS_KINDS, SolverOutput
 from . import figures as F
 from .document import Document, flatten, fmt, fmt_value
 from ..evaluate.turns import QUANTITIES, phase_errors
@@ -558,12 +558,13 @@ def satellite_rows(outputs: Mapping[str, SolverOutput]) -> tuple[list[str], list
     headers = ["satellite"]
     for solver in use:
         pre = f"{solver}: " if len(use) > 1 else ""
-        headers += [f"{pre}epochs used", f"{pre}PR rejected", f"{pre}RR rejected", f"{pre}RMS PR/σ", f"{pre}RMS RR/σ"]
+        headers += [f"{pre}epochs used", f"{pre}PR rejected", f"{pre}RR rejected", f"{pre}CP rejected",
+                    f"{pre}RMS PR/σ", f"{pre}RMS RR/σ", f"{pre}RMS CP/σ"]
     rows = []
     stats = {}
     for solver in use:
         for inn in outputs[solver].innovations:
-            if inn.label is None or inn.kind not in ("pseudorange", "range_rate"):
+            if inn.label is None or inn.kind not in RAW_GNSS_KINDS:
                 continue
             z = inn.residual[:, 0] / np.where(inn.sigma[:, 0] > 0, inn.sigma[:, 0], np.nan)
             for x in np.unique(inn.label):
@@ -574,8 +575,8 @@ def satellite_rows(outputs: Mapping[str, SolverOutput]) -> tuple[list[str], list
         for solver, u in use.items():
             c = u.counts.get(x, {})
             cell = lambda k: (f"{c[k]['rejected']} of {c[k]['used'] + c[k]['rejected']}" if k in c else "–")
-            r += [str(u.epochs_used.get(x, 0)), cell("pseudorange"), cell("range_rate"),
-                  fmt(stats.get((solver, "pseudorange", x)), 2), fmt(stats.get((solver, "range_rate", x)), 2)]
+            r += [str(u.epochs_used.get(x, 0))] + [cell(k) for k in RAW_GNSS_KINDS] + [
+                fmt(stats.get((solver, k, x)), 2) for k in RAW_GNSS_KINDS]
         rows.append(r)
     return headers, rows
 

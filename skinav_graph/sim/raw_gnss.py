@@ -116,6 +116,9 @@ class RawGnssSettings:
     doppler_sigma_mps: float = setting(0.03, doc="white noise of the range rate (Doppler × λ)", unit="m/s",
                                        range=(0.0, 10.0))
     carrier_sigma_m: float = setting(0.002, doc="white carrier-phase noise", unit="m", range=(0.0, 1.0))
+    carrier_multipath_sigma_m: float = setting(0.004, doc="carrier multipath: the pseudorange's reflections "
+                                                          "(the same Gauss–Markov process) at this σ", unit="m",
+                                               range=(0.0, 0.05))
     cycle_slip_rate_per_s: float = setting(5e-4, doc="random cycle slips per satellite and second at the "
                                                      "reference C/N0 (× 10^((ref − C/N0)/10) below it)",
                                            unit="1/s", range=(0.0, 10.0))
@@ -194,6 +197,25 @@ def _gm_columns(rng: np.random.Generator, n: int, k: int, tau_s: float, dt_s: fl
     if k == 0:
         return np.zeros((n, 0))
     return gauss_markov(rng, n, np.ones(k), tau_s, dt_s)
+
+
+def _smooth_columns(rng: np.random.Generator, t_s: np.ndarray, k: int, tau_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """((n, k) unit-σ Gauss–Markov columns of correlation time ``tau_s`` at times ``t_s``, their rates (1/s)): the
+    process on a grid of τ/5, linear between its nodes. An atmosphere's error is smooth over seconds — a
+    Gauss–Markov sample at every epoch would put a random walk of ~1 cm/s into the carrier, which the real
+    ionosphere (0.1–1 TECU/min: 0.3–3 mm/s at L1) and troposphere do not show; on the grid the default
+    ionosphere error changes by 1–4 mm/s, held for minutes — and the carrier, its time difference and the
+    Doppler stay consistent (the Doppler carries the rate)."""
+    if k == 0 or not len(t_s):
+        return np.zeros((len(t_s), k)), np.zeros((len(t_s), k))
+    step = tau_s / 5.0
+    n_nodes = int(np.ceil((t_s[-1] - t_s[0]) / step)) + 2
+    nodes_t = t_s[0] + step * np.arange(n_nodes)
+    nodes = gauss_markov(rng, n_nodes, np.ones(k), tau_s, step)
+    q = np.clip(np.searchsorted(nodes_t, t_s, side="right") - 1, 0, n_nodes - 2)
+    a = (t_s - nodes_t[q]) / step
+    rate = (nodes[q + 1] - nodes[q]) / step
+    return nodes[q] + a[:, None] * (nodes[q + 1] - nodes[q]), rate
 
 
 def cn0_dbhz(el_rad: np.ndarray, s: RawGnssSettings) -> np.ndarray:
@@ -363,10 +385,13 @@ def synthesize_raw(constellation, truth: TruthTrajectory, frame: LocalFrame, lev
     M = len(rows)
     zeros = np.zeros(M)
     if errors:
-        eps_iono = s.iono_residual_fraction * _gm_columns(rng("raw_iono"), E, S, s.iono_tau_s, dt)[e_idx, s_idx]
-        eps_tropo = s.tropo_residual_fraction * _gm_columns(rng("raw_tropo"), E, 1, s.tropo_tau_s, dt)[e_idx, 0]
+        gi, gi_rate = _smooth_columns(rng("raw_iono"), t, S, s.iono_tau_s)
+        gt, gt_rate = _smooth_columns(rng("raw_tropo"), t, 1, s.tropo_tau_s)
+        eps_iono, eps_iono_rate = (s.iono_residual_fraction * g[e_idx, s_idx] for g in (gi, gi_rate))
+        eps_tropo, eps_tropo_rate = (s.tropo_residual_fraction * g[e_idx, 0] for g in (gt, gt_rate))
         mp_unit = _gm_columns(rng("raw_multipath"), E, S, s.multipath_tau_s, dt)
         multipath = (s.multipath_sigma_m * f * section_scale * mp_unit)[e_idx, s_idx]
+        multipath_l = (s.carrier_multipath_sigma_m * f * section_scale * mp_unit)[e_idx, s_idx]
         sig_pr = (s.pseudorange_sigma_m * f * section_scale)[e_idx, s_idx]
         white_pr = sig_pr * rng("raw_pseudorange_white").standard_normal((E, S))[e_idx, s_idx]
         white_rr = (s.doppler_sigma_mps * f)[e_idx, s_idx] * rng("raw_doppler_white").standard_normal((E, S))[
@@ -378,7 +403,8 @@ def synthesize_raw(constellation, truth: TruthTrajectory, frame: LocalFrame, lev
         dr = s.ephemeris_error_scale * ura[:, None] / np.sqrt(2.0) * eph.standard_normal((S, 3))
         dclk_m = s.ephemeris_error_scale * ura / np.sqrt(2.0) * eph.standard_normal(S)
     else:
-        eps_iono = eps_tropo = multipath = white_pr = white_rr = white_l = zeros
+        eps_iono = eps_tropo = eps_iono_rate = eps_tropo_rate = multipath = multipath_l = white_pr = white_rr = \
+            white_l = zeros
         sig_pr = zeros
         dr, dclk_m = np.zeros((S, 3)), np.zeros(S)
     rho = np.linalg.norm(p_sat + dr[s_idx] - r_rcv, axis=1)
@@ -389,8 +415,10 @@ def synthesize_raw(constellation, truth: TruthTrajectory, frame: LocalFrame, lev
     common = (rho + C_MPS * bias[e_idx] + isb_rows - C_MPS * track.clock_s[e_idx, s_idx] - dclk_m[s_idx]
               + tropo_true)
     pseudorange = common + iono_true + multipath + white_pr
-    range_rate = (rho_dot + C_MPS * (drift[e_idx] - track.clock_drift_sps[e_idx, s_idx]) + tropo_rate
-                  - iono_rate + white_rr)
+    # the atmosphere's rate: the models' own along the motion and the rate of their error
+    atmosphere_rate = (tropo_rate * (1.0 + eps_tropo) + tropo_b * eps_tropo_rate
+                       - iono_rate * (1.0 + eps_iono) - iono_b * eps_iono_rate)
+    range_rate = rho_dot + C_MPS * (drift[e_idx] - track.clock_drift_sps[e_idx, s_idx]) + atmosphere_rate + white_rr
 
     # Carrier: arcs, ambiguities, slips and half cycles, satellite by satellite in time order
     amb = np.zeros(M)
@@ -442,7 +470,7 @@ def synthesize_raw(constellation, truth: TruthTrajectory, frame: LocalFrame, lev
         when = t[min(k, E - 1)]
         raise ConfigError(f"satellite {sid} is not tracked at {when:.3f} s on the run clock, or its arc begins "
                           "there: no carrier to slip", key_path="raw_gnss.cycle_slips")
-    carrier = common - iono_true + lam[s_idx] * amb + white_l
+    carrier = common - iono_true + lam[s_idx] * amb + multipath_l + white_l
 
     # Rows in time order, satellites in constellation order within an epoch (rows already are), then the
     # satellite side exactly as a reader computes it.
@@ -455,7 +483,7 @@ def synthesize_raw(constellation, truth: TruthTrajectory, frame: LocalFrame, lev
     if not kept.all():
         raise ConfigError(f"{int((~kept).sum())} simulated rows lost their ephemeris (run outside the "
                           "constellation's validity?)", key_path="sky.sky_anchor_s")
-    truth_out = RawGnssTruth(t, bias, drift, steps, isb, r_rcv, v_rcv, rho, rho_dot, tropo_rate - iono_rate,
+    truth_out = RawGnssTruth(t, bias, drift, steps, isb, r_rcv, v_rcv, rho, rho_dot, atmosphere_rate,
                              iono_true - iono_b,
                              tropo_true - tropo_b, multipath, white_pr, sig_pr, eph_err, amb, arc_of, slips, tracked,
                              sats, vis.section)

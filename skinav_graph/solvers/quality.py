@@ -61,7 +61,7 @@ REJECT_WARNING = 0.10
 REJECT_FAILED = 0.50
 MIN_MOTION_FIXES = 10     # fewer GNSS fixes in motion: the fraction is taken over all of them
 STATUSES = ("ok", "warning", "failed")
-_DOF = {"gnss_pos": 3, "gnss_vel": 3, "mag": 3, "pseudorange": 1, "range_rate": 1}
+_DOF = {"gnss_pos": 3, "gnss_vel": 3, "mag": 3, "pseudorange": 1, "range_rate": 1, "carrier": 1}
 
 
 @dataclass(frozen=True)

@@ -89,7 +89,7 @@ def noisy():
     """Seeded noisy slaloms, tightly coupled with the fixes as measurements too (the fixes of another source:
     their frame offset estimated) — graph_batch, graph_isam2 and ekf_rts on each."""
     cases = []
-    for seed in (1, 2, 3):
+    for seed in (1, 2, 3, 4, 5, 6):     # a run's position error is a few slow draws: e/σ needs several runs
         run = simulate("giant_slalom", seed=seed, settings=from_mapping(SimulationSettings, {"raw_gnss": {}, **SHORT}))
         problem = prepare_problem(run, _model(with_fixes=True))
         cases.append((run, problem, {s: run_solver(s, problem) for s in ("graph_batch", "graph_isam2", "ekf_rts")}))
@@ -116,7 +116,9 @@ def test_noisy_batch_isam2_and_ekf_agree(noisy):
         de = np.interp(b.clock.t_s, e.clock.t_s, e.clock.bias_m) - b.clock.bias_m
         assert np.abs(de).max() < 0.2 and np.sqrt(np.mean(de ** 2)) < 0.05
         assert np.allclose(b.clock.isb_m, e.clock.isb_m, atol=0.05)
-        assert np.allclose(b.clock.frame_offset_n_m, e.clock.frame_offset_n_m, atol=0.05)
+        # the frame offset (σ 0.7-1.6 m) to a decimetre: the EKF's carrier difference takes the error state as
+        # constant over the interval, the graph's is exact
+        assert np.allclose(b.clock.frame_offset_n_m, e.clock.frame_offset_n_m, atol=0.1)
 
 
 @pytest.mark.parametrize("keep", [3, 4])

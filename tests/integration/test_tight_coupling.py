@@ -44,13 +44,18 @@ def test_error_free_raw_measurements_recover_the_truth_and_the_clock():
     assert out.quality.verdict == "ok"
 
 
-def test_seeded_noisy_run_is_consistent_with_its_sigma():
-    run = _run(seed=7)
-    out = _solve(run)
-    e, s = _horizontal(run, out.trajectory)
-    z = np.sqrt(np.mean((e / s) ** 2, axis=0))
+def test_seeded_noisy_runs_are_consistent_with_their_sigma():
+    """Pooled over four seeds: the position error of a run from pseudoranges is one slowly varying draw (the
+    satellites' errors), so a single run is one sample of e/σ, not hundreds."""
+    z2, e2 = [], []
+    for seed in (7, 8, 9, 10):
+        run = _run(seed=seed)
+        e, s = _horizontal(run, _solve(run).trajectory)
+        z2.append(np.mean((e / s) ** 2, axis=0))
+        e2.append(np.mean(e[:, :2] ** 2))
+    z = np.sqrt(np.mean(z2, axis=0))
     assert (z < 1.5).all() and z.mean() > 0.3, z      # honest (not over-confident), not uselessly wide
-    assert np.sqrt(np.mean(e[:, :2] ** 2)) < 1.5
+    assert np.sqrt(np.mean(e2)) < 1.5
 
 
 def _with(run, **changes):

@@ -85,7 +85,7 @@ def test_pseudorange_and_range_rate_are_the_ekfs_model(case):
     rg = model.raw
     e = _moving_epoch(run, model)
     st, k = _state_at(run, model, e)
-    r_pr, r_rr = rg.residuals(st, [e])
+    r_pr, r_rr, _ = rg.residuals(st, [e])
     rows = np.arange(problem.raw.epoch_start[e], problem.raw.epoch_stop[e])
     m = ekf_model.make_model(problem)
     x = state_tuple(from_n(run.frame, st.pos_n[k], st.vel_n[k], st.R_nb[k]))
@@ -125,7 +125,7 @@ def test_linear_factors_against_numerical_derivatives_of_the_model(case):
     rg = model.raw
     e = _moving_epoch(run, model)
     st, k = _state_at(run, model, e)
-    w = RawWeights(np.ones(len(problem.raw.sat)), np.ones(len(problem.raw.sat)))
+    w = RawWeights(*(np.ones(len(problem.raw.sat)),) * 3)
     rows = np.arange(problem.raw.epoch_start[e], problem.raw.epoch_stop[e])
     f = rg.pseudorange_factor(e, st, w.pr)
     vals = gtsam.Values()
@@ -208,7 +208,7 @@ def test_time_offset_column_is_the_antenna_acceleration(case):
     rg = model.raw
     e = _moving_epoch(run, model)
     st, k = _state_at(run, model, e)
-    w = RawWeights(np.ones(len(p.raw.sat)), np.ones(len(p.raw.sat)))
+    w = RawWeights(*(np.ones(len(p.raw.sat)),) * 3)
     rows = np.arange(p.raw.epoch_start[e], p.raw.epoch_stop[e])
     vals = gtsam.Values()
     vals.insert(V(k), st.vel_n[k])
@@ -228,9 +228,9 @@ def test_gates_reject_a_gross_error_and_the_clock_is_not_one(case):
     e = _moving_epoch(run, model)
     st, k = _state_at(run, model, e)
     rows = np.arange(problem.raw.epoch_start[e], problem.raw.epoch_stop[e])
-    r, _ = rg.residuals(st, [e])
+    r, _, _ = rg.residuals(st, [e])
     st.raw_clock[e, 0] += float(np.median(r[rows]))      # the clock that fits these pseudoranges
-    r, _ = rg.residuals(st, [e])
+    r, _, _ = rg.residuals(st, [e])
     w = rg.weights(st, first=True, epochs=[e])
     assert np.all(w.pr[rows] == 1.0) and np.all(w.rr[rows] == 1.0)
     st.raw_clock[e, 0] += 1000.0
@@ -272,3 +272,117 @@ def test_gtsam_pseudorange_factor_adds_the_sagnac_term(case):
     sagnac = OMEGA_IE_RADPS / C_MPS * (s[0] * a[1] - s[1] * a[0])
     assert abs(sagnac) > 1.0
     assert f.unwhitenedError(vals)[0] == pytest.approx(ours + sagnac, abs=1e-6)
+
+
+def _carrier_epoch(run, model) -> int:
+    """A moving epoch whose previous epoch is in the graph and shares carrier arcs with it."""
+    rg = model.raw
+    e = _moving_epoch(run, model)
+    while not rg.has_cp[rg.raw.epoch_start[e]:rg.raw.epoch_stop[e]].sum() >= 4:
+        e += 1
+    return e
+
+
+def _truth_at(run, model, st, e: int) -> int:
+    rg = model.raw
+    k = int(rg.kf_of_epoch[e])
+    ref = run.reference
+    j = int(np.argmin(np.abs(ref.t_s - model.kf.t_s[k])))
+    st.R_nb[k], st.pos_n[k], st.vel_n[k] = ref.R_nb[j], ref.pos_n[j], ref.vel_n[j]
+    st.raw_ant_n[e] = st.pos_n[k] + st.R_nb[k] @ rg.arm_b
+    return k
+
+
+def test_carrier_difference_is_the_ekfs_model_and_the_truth(case):
+    """The carrier's time difference: the graph's prediction (ANT and CLK of two epochs) is the EKF's
+    (models.measurements.carrier_residual: the antenna then as the antenna now less the displacement) to a
+    millimetre, and at the true states and the true clock the residuals are the carrier's noise (mm), not the
+    ambiguity (the simulated N is ±1e6 cycles)."""
+    from skinav_graph.sim import simulate_with_raw_truth
+    run, problem, model = case
+    rg = model.raw
+    e = _carrier_epoch(run, model)
+    p = e - 1
+    st, k = _state_at(run, model, e, clock=(1234.5, -61.0))
+    kp = _truth_at(run, model, st, p)
+    st.raw_clock[p] = (1200.0, -61.0)
+    rows = np.arange(problem.raw.epoch_start[e], problem.raw.epoch_stop[e])
+    rows = rows[rg.has_cp[rows]]
+    r_cp = rg.residuals(st, [e, p])[2][rows]
+    assert np.all(np.isfinite(r_cp))
+    m = ekf_model.make_model(problem)
+    assert m.clk_prev is not None
+    x = state_tuple(from_n(run.frame, st.pos_n[k], st.vel_n[k], st.R_nb[k]))
+    xp = state_tuple(from_n(run.frame, st.pos_n[kp], st.vel_n[kp], st.R_nb[kp]))
+    xb = np.zeros(m.n)
+    xb[m.clk], xb[m.clk_prev] = st.raw_clock[e, 0], st.raw_clock[p, 0]
+    R_el = ms.R_en(x[0], x[1])
+    ecef = lambda s_: np.array(ms.geodetic2ecef(s_[0], s_[1], s_[2], deg=False))
+    disp_l = R_el.T @ (ecef(x) - ecef(xp))
+    interval = float(problem.raw.t_s[e] - problem.raw.t_s[p])
+    nu, _ = ms.carrier_residual(x, xp, xb, m, problem.raw, rows, 0.0, 0.0, disp_l, interval)
+    assert np.abs(r_cp - nu).max() < 1e-3
+    # at the truth (the simulator's clock), only the carrier noise is left
+    _, truth = simulate_with_raw_truth("giant_slalom", seed=2, settings=from_mapping(SimulationSettings, {
+        "raw_gnss": {}, "static_duration_s": 60.0, "end_static_s": 2.0, "with_magnetometer": False}))
+    te = np.searchsorted(truth.epoch_t_s, problem.raw.t_s[[p, e]] - 1e-6)
+    st.raw_clock[e, 0], st.raw_clock[p, 0] = C_MPS * truth.clock_bias_s[te[1]], C_MPS * truth.clock_bias_s[te[0]]
+    r_true = rg.residuals(st, [e, p])[2][rows]
+    assert np.abs(r_true).max() < 0.05 and np.sqrt(np.mean(r_true ** 2)) < 0.02, r_true
+
+
+def test_carrier_factor_against_numerical_derivatives_and_a_slip_is_rejected(case):
+    """The carrier factor's four blocks (ANT and CLK now and then) are the derivatives of the shared model; a
+    cycle slip the receiver did not flag (10 cycles on one satellite) is rejected by the first-pass rule with the
+    epoch's median — the clock increment — taken out, and the rest stay."""
+    run, problem, model = case
+    rg = model.raw
+    e = _carrier_epoch(run, model)
+    p = e - 1
+    st, k = _state_at(run, model, e)
+    _truth_at(run, model, st, p)
+    st.raw_clock[p] = (1200.0, -61.0)
+    rows = np.arange(problem.raw.epoch_start[e], problem.raw.epoch_stop[e])
+    rows = rows[rg.has_cp[rows]]
+    w = RawWeights(*(np.ones(len(problem.raw.sat)),) * 3)
+    f = rg.carrier_factor(e, st, w.cp)
+    vals = gtsam.Values()
+    for key, v in ((ANT(e), st.raw_ant_n[e]), (ANT(p), st.raw_ant_n[p]), (CLK(e), st.raw_clock[e]),
+                   (CLK(p), st.raw_clock[p])):
+        vals.insert(key, np.asarray(v, float))
+    lin = f.linearize(vals)
+    jf = gtsam.JacobianFactor(lin)
+    A, b = jf.jacobian()
+    sig = rg.sig_cp[rows]
+    dims = {ANT(e): 3, ANT(p): 3, CLK(e): 2, CLK(p): 2}
+    cols, c = {}, 0
+    for key in jf.keys():
+        cols[key] = A[:, c:c + dims[key]] * sig[:, None]
+        c += dims[key]
+
+    def h(ant_e=st.raw_ant_n[e], ant_p=st.raw_ant_n[p], ck=st.raw_clock[e], ckp=st.raw_clock[p]):
+        return rg.carrier_model(rows, ant_e, ant_p, ck, ckp, st.raw_cal)[0]
+
+    assert np.allclose(b * sig, problem.raw.carrier_delta_m[rows] - h(), atol=1e-9)
+    for key, name in ((ANT(e), "ant_e"), (ANT(p), "ant_p"), (CLK(e), "ck"), (CLK(p), "ckp")):
+        x0 = {"ant_e": st.raw_ant_n[e], "ant_p": st.raw_ant_n[p], "ck": st.raw_clock[e], "ckp": st.raw_clock[p]}[name]
+        num = np.zeros((rows.size, len(x0)))
+        for i in range(len(x0)):
+            d = np.zeros(len(x0))
+            d[i] = 1e-3
+            num[:, i] = (h(**{name: x0 + d}) - h(**{name: x0 - d})) / 2e-3
+        assert np.allclose(cols[key], num, atol=1e-6), name
+    # unflagged slips on two satellites: 50 cycles caught by the first pass even with the clock increment 30 m
+    # off (the epoch's median), 1 cycle by the gate at a solution (the true states, the fitting clock)
+    st.raw_clock[e, 0] = st.raw_clock[p, 0] + float(np.median(problem.raw.carrier_delta_m[rows] - (h() - (
+        st.raw_clock[e, 0] - st.raw_clock[p, 0]))))
+    raw2 = dataclasses.replace(problem.raw, carrier_delta_m=problem.raw.carrier_delta_m.copy())
+    raw2.carrier_delta_m[rows[1]] += 50 * 0.1903
+    raw2.carrier_delta_m[rows[3]] += 0.1903
+    rg2 = type(rg)(model, raw2)
+    w_sol = rg2.weights(st, first=False, epochs=[e])
+    assert w_sol.cp[rows[1]] == 0.0 and w_sol.cp[rows[3]] == 0.0
+    assert np.all(w_sol.cp[np.delete(rows, [1, 3])] > 0.0)
+    st.raw_clock[e, 0] += 30.0
+    w_first = rg2.weights(st, first=True, epochs=[e])
+    assert w_first.cp[rows[1]] == 0.0 and np.all(w_first.cp[np.delete(rows, [1, 3])] == 1.0)

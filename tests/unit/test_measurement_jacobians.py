@@ -216,3 +216,49 @@ def test_raw_gnss_jacobians_match_numerical_derivatives(raw_model, kind):
     present = {"pseudorange": [m.clk, *m.isb, m.off, m.dtg], "range_rate": [m.clk + 1]}[kind]
     for i in present:
         assert np.abs(H_num[:, i]).max() > 1e-2, (kind, m.names[i])
+
+
+@pytest.mark.slow
+def test_carrier_jacobian_matches_numerical_derivatives(raw_model):
+    """The carrier's time difference (ms.carrier_residual) against finite differences of the error state at this
+    epoch: the velocity over the interval, the lever arm's turn, the clock and its clone."""
+    m, problem = raw_model
+    raw = problem.raw
+    assert m.clk_prev is not None
+    rng = np.random.default_rng(6)
+    frame = problem.run.frame
+    pos0 = frame.to_n(*frame.to_geodetic(np.array([120.0, -40.0, 15.0])))
+    v0 = np.array([14.0, -6.0, 4.0])
+    x = state_tuple(from_n(frame, pos0, v0, R_from_euler(np.radians([35.0, -15.0, 140.0]))))
+    xp = state_tuple(from_n(frame, pos0 - 0.5 * v0, v0 - np.array([1.0, 2.0, 0.0]),
+                            R_from_euler(np.radians([30.0, -12.0, 120.0]))))
+    xb = np.zeros(m.n)
+    xb[9:] = rng.standard_normal(m.n - 9) * 1e-3
+    xb[m.clk], xb[m.clk_prev], xb[m.clk + 1] = 3500.0, 3470.0, -60.0
+    xb[m.dtg] = 0.03
+    e = next(e for e in range(1, len(raw.t_s)) if np.isfinite(raw.carrier_delta_m[list(raw.rows(e))]).sum() >= 4)
+    rows = np.array([r for r in raw.rows(e) if np.isfinite(raw.carrier_delta_m[r])])
+    interval = 0.5
+    disp = 0.5 * v0 + np.array([0.1, -0.2, 0.0])
+
+    def fun(dx):
+        # the model's claim: the error state then is the one now (the same δv, δφ), and a velocity error changes
+        # the displacement by δv·Δt
+        x1, xb1 = es.apply_correction(x, xb, dx)
+        xp1, _ = es.apply_correction(xp, xb, dx)
+        d = disp + (np.array(x1[3:6]) - np.array(x[3:6])) * interval
+        return ms.carrier_residual(x1, xp1, xb1, m, raw, rows, 0.004, 0.002, d, interval)[0]
+
+    H = ms.carrier_residual(x, xp, xb, m, raw, rows, 0.004, 0.002, disp, interval)[1]
+    eps = np.full(m.n, 1e-4)
+    eps[:3] = 1e-3
+    eps[m.clk], eps[m.clk_prev] = 1e-3, 1e-3
+    nu0 = fun(np.zeros(m.n))
+    H_num = np.zeros((len(nu0), m.n))
+    for i in range(m.n):
+        dx = np.zeros(m.n)
+        dx[i] = eps[i]
+        H_num[:, i] = -(fun(dx) - nu0) / eps[i]
+    assert np.abs(H - H_num).max() < 3e-3 * max(1.0, np.abs(H_num).max()), np.abs(H - H_num).max(0)
+    for i in (3, 4, 5, 6, 7, 8, m.clk, m.clk_prev, m.dtg):
+        assert np.abs(H_num[:, i]).max() > 1e-3, m.names[i]

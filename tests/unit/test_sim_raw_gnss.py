@@ -300,7 +300,9 @@ def test_seeded_noise_matches_its_configured_sigmas(noisy):
     assert np.std(rt.multipath_m / (s.multipath_sigma_m * factor)) == pytest.approx(1.0, rel=0.10)
     # Doppler and carrier noise: residuals about the noise-free parts
     d_amb = o.carrier_m - o.pseudorange_m + 2 * (o.iono_m + rt.iono_error_m) - o.wavelength_m * rt.ambiguity_cycles
-    carrier_noise = d_amb + rt.pseudorange_noise_m + rt.multipath_m
+    # the carrier's multipath is the pseudorange's reflections at the carrier's σ
+    carrier_noise = d_amb + rt.pseudorange_noise_m + rt.multipath_m * (1.0 - s.carrier_multipath_sigma_m
+                                                                        / s.multipath_sigma_m)
     assert np.std(carrier_noise / (s.carrier_sigma_m * factor)) == pytest.approx(1.0, rel=0.10)
     rr_noise = (o.corrected_range_rate_mps - C * rt.clock_drift_sps[ei] - rt.atmosphere_rate_mps - rt.range_rate_mps)
     assert np.std(rr_noise / (s.doppler_sigma_mps * factor)) == pytest.approx(1.0, rel=0.10)

@@ -41,7 +41,7 @@ from itertools import chain
 import numpy as np
 
 from ...models.error_state import ErrorModel, R_of, apply_correction, sensor_correction
-from ...models.measurements import Group, filter_measurements
+from ...models.measurements import Group, filter_measurements, raw_events
 from ...models.strapdown import from_n, state_tuple, step_tuple
 from ...problem.alignment import static_intervals
 from ...problem.problem import Problem
@@ -49,7 +49,7 @@ from .model import Transition
 from .settings import EkfSettings
 
 RECORDED_KINDS = ("gnss_pos", "gnss_vel", "mag", "zupt")
-RAW_KINDS = ("pseudorange", "range_rate")      # recorded where the run is tightly coupled
+RAW_KINDS = ("pseudorange", "range_rate", "carrier")      # recorded where the run is tightly coupled
 # what the measurement objects count (``tally``): reported in the counts ...
 COUNTED = ("zaru", "gnss_pos_forced", "realign")
 # ... and kept between epochs (a pass resumed from an epoch restores them)
@@ -108,6 +108,8 @@ class ForwardFilter:
         self.transition = Transition(model)
         self.static_spans = static_intervals(problem.static_mask, self.t)
         self.measurements = filter_measurements(self)
+        # the samples after whose updates the clock clone takes the clock (the raw epochs)
+        self.clone_after = set(raw_events(self)) if model.clk_prev is not None else set()
         self.by_kind = {mm.kind: mm for mm in self.measurements}
         mag = self.by_kind.get("mag")
         self.mag_ev = mag.ev if mag is not None else np.zeros((0, 3))
@@ -316,6 +318,11 @@ class ForwardFilter:
                 R_now = R_of(x)
                 Phi, Qd = self.transition(dt_int, 0.5 * (R_prev + R_now), (dV0, dV1, dV2), x[0], x[2], x[3:6],
                                           self.q_accel[e], self.q_gyro[e])
+                if int(epochs[e - 1]) in self.clone_after:    # clone := clock at the last epoch: Φ T
+                    c, q = model.clk, model.clk_prev
+                    Phi[:, c] += Phi[:, q]
+                    Phi[:, q] = 0.0
+                    xb[q] = xb[c]
                 P = Phi @ P @ Phi.T + Qd
                 decay[gm_idx] = np.exp(-model.inv_tau[gm_idx] * dt_int)
                 xb = xb * decay

@@ -116,7 +116,7 @@ def make_model(problem: Problem) -> ErrorModel:
     tm = problem.timing
     dtg = scalar("dt_gnss", tm.gnss_sigma_s) if tm is not None and tm.estimate_gnss else None
     dtm = scalar("dt_mag", tm.mag_sigma_s) if tm is not None and tm.estimate_mag and mag is not None else None
-    clk, isb, off, couplings, sat_bias = None, (), None, (), None
+    clk, isb, off, couplings, sat_bias, clk_prev = None, (), None, (), None, None
     raw = problem.raw
     if raw is not None:          # the receiver clock (b, d: ḃ = d + w_b, ḋ = w_d), inter-system biases, frame offset
         rs = raw.settings
@@ -127,6 +127,10 @@ def make_model(problem: Problem) -> ErrorModel:
         if raw.estimate_frame_offset:
             off = block("off", rs.frame_offset_sigma_m, 0.0, 0.0, axes="NED")
         couplings = ((clk, clk + 1),)
+        if np.isfinite(raw.carrier_delta_m).any():
+            # b at the last raw epoch, copied there (Φ of the next interval): the carrier's time difference sees
+            # b − b_prev, a white frequency noise the drift state does not carry (0.5 m over a second)
+            clk_prev = scalar("clk_prev", CLOCK_BIAS_PRIOR_M)
         if rs.satellite_bias_sigma_m > 0 and raw.use_pseudorange:
             sig, tau = rs.satellite_bias_sigma_m, rs.satellite_bias_tau_s
             for k, sat in enumerate(raw.satellites):
@@ -136,7 +140,8 @@ def make_model(problem: Problem) -> ErrorModel:
     return ErrorModel(n=len(names), names=tuple(names), ba=tuple(ba), bg=tuple(bg), dm=dm, dmf=dmf, eg=eg,
                       inv_tau=np.array(inv_tau), q_gm=np.array(q_gm), q_accel=imu.accel_white_density**2,
                       q_gyro=imu.gyro_white_density**2, prior_sigma=np.array(prior), dh=dh, dtg=dtg, dtm=dtm,
-                      dh_prior=dh_prior, clk=clk, isb=isb, off=off, couplings=couplings, sat_bias=sat_bias)
+                      dh_prior=dh_prior, clk=clk, isb=isb, off=off, couplings=couplings, sat_bias=sat_bias,
+                      clk_prev=clk_prev)
 
 
 class Transition:

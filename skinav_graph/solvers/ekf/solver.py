@@ -82,6 +82,11 @@ def initial_state(problem: Problem, model: ErrorModel) -> tuple[np.ndarray, np.n
         xb[model.clk + 1] = raw.clock_drift0_mps
         for k, i in enumerate(model.isb):
             xb[i] = raw.isb0_m[k]
+        if model.clk_prev is not None:     # the clone is the clock itself until the first raw epoch copies it
+            c, q = model.clk, model.clk_prev
+            P[q, :], P[:, q] = P[c, :], P[:, c]
+            P[q, q] = P[c, c]
+            xb[q] = xb[c]
     if model.off is not None:
         P[model.off:model.off + 3, model.off:model.off + 3] = np.diag(cons[model.off:model.off + 3])
     if model.sat_bias is not None:

@@ -30,7 +30,7 @@ from ...data.solution import SolverOutput
 from . import common as C
 from . import warm as W
 from .model import GraphModel, KeyframeStates
-from .noise import CLK, TURN_ON, B, D, V, X, Z
+from .noise import ANT, CLK, TURN_ON, B, D, V, X, Z
 from .raw import MOVED_M
 from .settings import GraphSettings
 from ..quality import STATUSES, Check, Quality, assess
@@ -233,6 +233,8 @@ class _ChunkSolver:
                     values.insert(key, carry.values.atVector(key))
                 elif c == ord("c"):
                     values.insert(key, carry.values.atConstantBias(key))
+                elif c == ord("a"):
+                    values.insert(key, carry.values.atPoint3(key))
         for k in range(k0, k1):
             values.insert(X(k), st.pose(k))
             values.insert(V(k), st.vel_n[k])
@@ -348,8 +350,8 @@ class _ChunkSolver:
             keys.append(Z(chain.last_fix))
         if m.mag_estimate_bias and chain.cells:
             keys.append(D(max(chain.cells)))
-        if chain.last_raw is not None:
-            keys.append(CLK(chain.last_raw))
+        if chain.last_raw is not None:          # its antenna too: the next chunk's first carrier difference needs it
+            keys += [CLK(chain.last_raw), ANT(chain.last_raw)]
         keys += m.calibration_keys()           # the run's constants: every chunk refines them
         before = gtsam.NonlinearFactorGraph()
         for f in split.before + dep.before:
@@ -366,6 +368,8 @@ class _ChunkSolver:
                 point.insert(key, result.atPose3(key))
             elif c in (ord("b"), ord("c")):
                 point.insert(key, result.atConstantBias(key))
+            elif key == ANT(chain.last_raw):
+                point.insert(key, result.atPoint3(key))
             else:
                 point.insert(key, result.atVector(key))
         conv = gtsam.LinearContainerFactor.ConvertLinearGraph(marg, point)

@@ -86,7 +86,7 @@ def _solve_once(problem: Problem, settings: GraphSettings, progress, recentred: 
     n_updates = 0
     raw_index: dict[int, list[int]] = {}     # raw epoch -> iSAM2 indices of its measurement factors
     pending["raw"] = []
-    raw_used = None if rg is None else RawWeights(np.zeros(len(rg.raw.sat)), np.zeros(len(rg.raw.sat)))
+    raw_used = None if rg is None else RawWeights.zeros(len(rg.raw.sat))
     pending["vel"] = []
     vel_index: dict[int, int] = {}      # fix -> iSAM2 index of its velocity factor (refitted after the sweep)
     vel_at: dict[int, tuple] = {}       # fix -> (R_nb, gyro bias) its velocity factor was built at
@@ -119,7 +119,7 @@ def _solve_once(problem: Problem, settings: GraphSettings, progress, recentred: 
         """The satellites of raw epoch e, gated at the predicted state by the first-pass rule."""
         w = rg.weights(st, first=True, epochs=[e])
         rows = np.arange(rg.raw.epoch_start[e], rg.raw.epoch_stop[e])
-        raw_used.pr[rows], raw_used.rr[rows] = w.pr[rows], w.rr[rows]
+        raw_used.take(w, rows)
         for f in rg.dependent_factors(e, st, w):
             pending["raw"].append((e, pending["graph"].size()))
             pending["graph"].add(f)
@@ -354,7 +354,7 @@ def _regate_raw(model, isam: gtsam.ISAM2, st, raw_index: dict, used: RawWeights,
     for e, pos in added:
         raw_index.setdefault(e, []).append(int(idx[pos]))
     rows = np.concatenate([np.arange(rg.raw.epoch_start[e], rg.raw.epoch_stop[e]) for e in change])
-    used.pr[rows], used.rr[rows] = w.pr[rows], w.rr[rows]        # what the graph now holds
+    used.take(w, rows)        # what the graph now holds
     return True
 
 

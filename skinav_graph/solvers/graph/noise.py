@@ -100,11 +100,43 @@ def linear_factor(blocks: list[tuple[int, np.ndarray]], rhs: np.ndarray, sigmas:
     local coordinates are plain differences; for poses it is the first-order model around ``linpoint``.
     """
     model = diagonal(sigmas)
+    if len(blocks) > 3:           # the wrapper's JacobianFactor takes at most three keys
+        return _linear_custom_factor(blocks, rhs, model, linpoint)
     args = []
     for key, A in blocks:
         args += [key, np.asarray(A, float)]
     jf = gtsam.JacobianFactor(*args, np.asarray(rhs, float), model)
     return gtsam.LinearContainerFactor(jf, linpoint)
+
+
+def _accessor(values: gtsam.Values, key: int):
+    """The typed read of ``key`` (a Point3 or a Vector: what the linear factors' variables are)."""
+    try:
+        values.atPoint3(key)
+        return lambda v: v.atPoint3(key)
+    except RuntimeError:
+        return lambda v: v.atVector(key)
+
+
+def _linear_custom_factor(blocks, rhs, model, linpoint: gtsam.Values) -> gtsam.CustomFactor:
+    """:func:`linear_factor` on more than three vector-space variables, as a CustomFactor: error Σ A_i (x_i −
+    x_i⁰) − rhs, Jacobians A_i (the carrier differences, one per raw epoch: ~20 µs a linearization)."""
+    keys = [int(k) for k, _ in blocks]
+    A = [np.asarray(a, float) for _, a in blocks]
+    get = [_accessor(linpoint, k) for k in keys]
+    x0 = [np.asarray(g(linpoint), float) for g in get]
+    b = np.asarray(rhs, float)
+
+    def error(_factor, values, jacobians):
+        e = -b.copy()
+        for Ai, gi, x0i in zip(A, get, x0):
+            e += Ai @ (np.asarray(gi(values), float) - x0i)
+        if jacobians is not None:
+            for q, Ai in enumerate(A):
+                jacobians[q] = Ai
+        return e
+
+    return gtsam.CustomFactor(model, gtsam.KeyVector(keys), error)
 
 
 __all__ = ["X", "V", "B", "L", "Z", "D", "U", "ANT", "ARM", "CLK", "RAW_CAL", "TURN_ON", "OFFSET_GNSS", "MAG_CAL", "diagonal", "gaussian", "mestimator", "robust", "robust_weight",

@@ -63,26 +63,41 @@ ANTENNA_SIGMA_M = 1e-3    # A(e) = p + R L(e): far below any pseudorange noise
 # state): its gate is for gross errors, the later passes gate at a solution
 PREFIT_PR_M = 10.0
 PREFIT_RR_MPS = 1.0
+PREFIT_CP_MPS = 1.0       # of a carrier's time difference, per second of its interval (a velocity error)
 MOVED_M = 10.0            # an antenna estimate that moved more than this relinearizes the lines of sight
 
 
 @dataclass
 class RawWeights:
-    """IRLS weight of every row of the raw model (0: rejected or not measured), pseudorange and range rate."""
+    """IRLS weight of every row of the raw model (0: rejected or not measured): pseudorange, range rate and the
+    carrier's time difference."""
 
     pr: np.ndarray
     rr: np.ndarray
+    cp: np.ndarray
+
+    @classmethod
+    def zeros(cls, m: int) -> "RawWeights":
+        return cls(np.zeros(m), np.zeros(m), np.zeros(m))
+
+    def take(self, other: "RawWeights", rows: np.ndarray) -> None:
+        """These rows' weights from ``other`` (what the graph now holds)."""
+        for a, b in zip(self.kinds(), other.kinds()):
+            a[rows] = b[rows]
+
+    def kinds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.pr, self.rr, self.cp
 
     def changed(self, other: "RawWeights | None", tol: float = 1e-3) -> bool:
         if other is None:
             return True
-        return bool(np.abs(self.pr - other.pr).max(initial=0.0) > tol or np.abs(self.rr - other.rr).max(initial=0.0) > tol)
+        return any(np.abs(a - b).max(initial=0.0) > tol for a, b in zip(self.kinds(), other.kinds()))
 
     def epoch_changed(self, other: "RawWeights", starts: np.ndarray, stops: np.ndarray) -> np.ndarray:
         """(E,) bool: epochs where a row was accepted in one and not the other or its weight moved by > 0.25 (the
         magnetometer's rule for replacing a factor in iSAM2)."""
         out = np.zeros(len(starts), bool)
-        for w, u in ((self.pr, other.pr), (self.rr, other.rr)):
+        for w, u in zip(self.kinds(), other.kinds()):
             bad = ((w > 0) != (u > 0)) | (np.abs(w - u) > 0.25)
             cum = np.concatenate([[0], np.cumsum(bad)])
             out |= cum[stops] > cum[starts]
@@ -107,6 +122,11 @@ class RawGraph:
         self.has_pr = np.isfinite(raw.pseudorange_m) & bool(raw.use_pseudorange)
         self.has_rr = np.isfinite(raw.range_rate_mps)
         self.epoch_of_row = np.repeat(np.arange(E), raw.epoch_stop - raw.epoch_start)
+        self.sig_cp = np.sqrt(raw.var_cp_m2)
+        self.dt_cp = np.full(len(raw.sat), np.nan)     # the carrier difference's interval (s)
+        has_prev = raw.carrier_prev_row >= 0
+        self.dt_cp[has_prev] = raw.t_s[self.epoch_of_row[has_prev]] - raw.t_s[
+            self.epoch_of_row[raw.carrier_prev_row[has_prev]]]
         self.n_isb = raw.n_isb
         self.offset = bool(raw.estimate_frame_offset)
         rs = raw.settings
@@ -125,6 +145,9 @@ class RawGraph:
         self.in_graph = np.zeros(E, bool)
         self.in_graph[self.epochs] = True
         self.row_in_graph = self.in_graph[self.epoch_of_row]
+        # a carrier difference needs both of its epochs in the graph
+        self.has_cp = np.isfinite(raw.carrier_delta_m) & has_prev
+        self.has_cp[has_prev] &= self.row_in_graph[raw.carrier_prev_row[has_prev]]
 
     # ---- geometry: the shared model's prediction -------------------------------------------------------------
     def cal_parts(self, cal: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -158,6 +181,15 @@ class RawGraph:
         """(predicted range rate u·(v_sat − v_ant) + d, lines of sight in n) of ``rows``."""
         _, u_e, rr = self.raw.predict(rows, self.ecef(ant_n, cal), np.asarray(vel_ant_n, float) @ self.R_en0.T)
         return rr + np.atleast_2d(clock)[:, 1], u_e @ self.R_en0
+
+    def carrier_model(self, rows, ant_n, ant_prev_n, clock, clock_prev, cal) -> tuple[np.ndarray, np.ndarray,
+                                                                                     np.ndarray]:
+        """(predicted carrier difference |r_sat − r_ant| − |r_sat' − r_ant'| + b − b', lines of sight in n now and
+        at the previous epoch (primed)) of ``rows``; per row or one for all, as :meth:`pseudorange_model`. The
+        ambiguity, the inter-system and per-satellite biases and the frame offset's own size cancel."""
+        d, u_e, u_p = self.raw.predict_carrier_delta(rows, self.ecef(ant_n, cal), self.ecef(ant_prev_n, cal))
+        return (d + np.atleast_2d(clock)[:, 0] - np.atleast_2d(clock_prev)[:, 0], u_e @ self.R_en0,
+                u_p @ self.R_en0)
 
     # ---- states at a keyframe ---------------------------------------------------------------------------------
     def antenna_velocity(self, k: int, st) -> tuple[np.ndarray, np.ndarray | None]:
@@ -294,20 +326,40 @@ class RawGraph:
             blocks.append((OFFSET_GNSS, -(u_n @ a_ant)[:, None]))
         return linear_factor(blocks, rhs, self.sig_rr[rows] / np.sqrt(w[rows]), lin)
 
+    def carrier_factor(self, e: int, st, w: np.ndarray):
+        """The carrier differences from the previous epoch p to epoch e with weight > 0 on (ANT(e), ANT(p), CLK(e),
+        CLK(p)), linearized at the estimate (None: none)."""
+        rows = self.rows_of(e, self.has_cp, w)
+        if not rows.size:
+            return None
+        p = int(self.epoch_of_row[self.raw.carrier_prev_row[rows[0]]])
+        h, u_e, u_p = self.carrier_model(rows, st.raw_ant_n[e], st.raw_ant_n[p], st.raw_clock[e], st.raw_clock[p],
+                                         st.raw_cal)
+        rhs = self.raw.carrier_delta_m[rows] - h
+        A_clk = np.zeros((rows.size, 2))
+        A_clk[:, 0] = 1.0
+        lin = gtsam.Values()
+        for key, val in ((ANT(e), st.raw_ant_n[e]), (ANT(p), st.raw_ant_n[p]), (CLK(e), st.raw_clock[e]),
+                         (CLK(p), st.raw_clock[p])):
+            lin.insert(key, np.asarray(val, float))
+        blocks = [(ANT(e), -u_e), (ANT(p), u_p), (CLK(e), A_clk), (CLK(p), -A_clk)]
+        return linear_factor(blocks, rhs, self.sig_cp[rows] / np.sqrt(w[rows]), lin)
+
     def dependent_factors(self, e: int, st, w: RawWeights) -> list:
-        return [f for f in (self.pseudorange_factor(e, st, w.pr), self.range_rate_factor(e, st, w.rr)) if f is not None]
+        return [f for f in (self.pseudorange_factor(e, st, w.pr), self.range_rate_factor(e, st, w.rr),
+                            self.carrier_factor(e, st, w.cp)) if f is not None]
 
     # ---- residuals, weights, innovations ------------------------------------------------------------------
-    def residuals(self, st, epochs=None) -> tuple[np.ndarray, np.ndarray]:
-        """(M,) post-fit residuals z − h of the pseudoranges and range rates at ``st`` (NaN: not measured, or not
-        an epoch of ``epochs``, default every epoch in the graph with an estimate)."""
+    def residuals(self, st, epochs=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M,) post-fit residuals z − h of the pseudoranges, range rates and carrier differences at ``st`` (NaN:
+        not measured, or not an epoch of ``epochs``, default every epoch in the graph with an estimate)."""
         raw = self.raw
         M = len(raw.sat)
-        r_pr, r_rr = np.full(M, np.nan), np.full(M, np.nan)
+        r_pr, r_rr, r_cp = np.full(M, np.nan), np.full(M, np.nan), np.full(M, np.nan)
         eps = self.epochs if epochs is None else np.asarray(epochs, np.int64)
         eps = eps[np.isfinite(st.raw_clock[eps]).all(axis=1)] if len(eps) else eps
         if not len(eps):
-            return r_pr, r_rr
+            return r_pr, r_rr, r_cp
         rows = np.concatenate([np.arange(raw.epoch_start[e], raw.epoch_stop[e]) for e in eps])
         er = self.epoch_of_row[rows]
         vel = np.zeros((self.E, 3))
@@ -323,16 +375,27 @@ class RawGraph:
             else:
                 h, _ = self.range_rate_model(rows[q], ant[q], vel[er[q]], clock[q], st.raw_cal)
             out[rows[q]] = z[rows[q]] - h
-        return r_pr, r_rr
+        q = self.has_cp[rows]
+        if q.any():
+            rq = rows[q]
+            pe = self.epoch_of_row[raw.carrier_prev_row[rq]]
+            ok = np.isfinite(st.raw_clock[pe]).all(axis=1)
+            rq, pe = rq[ok], pe[ok]
+            if rq.size:
+                h, _, _ = self.carrier_model(rq, st.raw_ant_n[self.epoch_of_row[rq]], st.raw_ant_n[pe],
+                                             st.raw_clock[self.epoch_of_row[rq]], st.raw_clock[pe], st.raw_cal)
+                r_cp[rq] = raw.carrier_delta_m[rq] - h
+        return r_pr, r_rr, r_cp
 
     def weights(self, st, first: bool, epochs=None) -> RawWeights:
         """IRLS weights of every row at ``st``: ``first``, the prefit gate (the epoch's median residual taken out,
         the variance widened by the initial state's error); else the gate at a solution and the robust kernel."""
         raw = self.raw
-        r_pr, r_rr = self.residuals(st, epochs)
+        r_pr, r_rr, r_cp = self.residuals(st, epochs)
         out = []
         for r, sig, gate, allow in ((r_pr, self.sig_pr, raw.gate_pr, PREFIT_PR_M),
-                                    (r_rr, self.sig_rr, raw.gate_rr, PREFIT_RR_MPS)):
+                                    (r_rr, self.sig_rr, raw.gate_rr, PREFIT_RR_MPS),
+                                    (r_cp, self.sig_cp, raw.gate_cp, PREFIT_CP_MPS * np.nan_to_num(self.dt_cp))):
             have = np.isfinite(r)
             w = np.zeros(len(r))
             if first:
@@ -347,16 +410,15 @@ class RawGraph:
                 nis = (r / sig) ** 2
                 w[have] = np.where(nis[have] > gate, 0.0, robust_weight(np.sqrt(nis[have]), self.model.s))
             out.append(w)
-        return RawWeights(out[0], out[1])
+        return RawWeights(out[0], out[1], out[2])
 
     def innovations(self, st) -> tuple[Innovations, ...]:
         """Post-fit residuals of every satellite at every epoch in the graph (labelled with the satellite),
         accepted where the NIS is within the shared gate."""
         raw = self.raw
         out = []
-        r_pr, r_rr = self.residuals(st)
-        for kind, r, sig, gate in (("pseudorange", r_pr, self.sig_pr, raw.gate_pr),
-                                   ("range_rate", r_rr, self.sig_rr, raw.gate_rr)):
+        for kind, r, sig, gate in zip(("pseudorange", "range_rate", "carrier"), self.residuals(st),
+                                      (self.sig_pr, self.sig_rr, self.sig_cp), (raw.gate_pr, raw.gate_rr, raw.gate_cp)):
             sel = np.flatnonzero(np.isfinite(r))
             if not sel.size:
                 continue
@@ -385,4 +447,4 @@ class RawGraph:
                              frame_offset_n_m=off, frame_offset_sigma_m=off_sig)
 
 
-__all__ = ["RawGraph", "RawWeights", "PREFIT_PR_M", "PREFIT_RR_MPS", "ARM_SIGMA_M", "ANTENNA_SIGMA_M"]
+__all__ = ["RawGraph", "RawWeights", "PREFIT_PR_M", "PREFIT_RR_MPS", "PREFIT_CP_MPS", "ARM_SIGMA_M", "ANTENNA_SIGMA_M"]
