@@ -1,4 +1,5 @@
-"""Raw GNSS, tightly coupled: the pseudorange and range-rate (Doppler) model that both solver families share.
+"""Raw GNSS, tightly coupled: the pseudorange, range-rate (Doppler) and carrier-difference model that both solver
+families share.
 
 One row per satellite and epoch (the best-ranked signal of each satellite,
 :func:`skinav_graph.nav.satellites.choose_signals`: L1 band first), corrected for the satellite clock (relativity
@@ -19,10 +20,16 @@ first one (:attr:`RawGnssModel.systems`). Where receiver fixes of another source
 differ from the absolute frame of the pseudoranges by metres: a constant offset o (n frame) is then estimated,
 r_abs = r_fix_frame + o (``frame_offset``), or the pseudoranges are left out.
 
-Why pseudorange and Doppler, and no carrier phase: a float ambiguity per continuous arc needs the arc to be
-long and unbroken to pay, and on a slope or in a forest — where tight coupling matters — arcs are short and
-slips frequent; the time-differenced carrier would add a precise velocity where the Doppler already gives
-~0.1–0.2 m/s. The carrier is read and kept (slips flagged) for a later step.
+The carrier enters time-differenced between consecutive used epochs of one unbroken arc (``carrier_delta_m``,
+the later row; ``carrier_prev_row`` the earlier):
+
+    Δφ_c = |r_sat − r_ant| − |r_sat' − r_ant'| + b − b' + ε_Δφ       (m; primed: the previous epoch)
+
+Why the time difference and not a float ambiguity per arc: the ambiguity cancels, so an arc of two epochs pays,
+while a float ambiguity needs a long unbroken arc to converge — and on a slope or in a forest, where tight
+coupling matters, arcs are short and slips frequent. It measures the change of range to millimetres (a velocity
+~10× the Doppler's precision); ``var_cp_m2`` = (σ_φ² of both epochs, with the elevation and C/N0 factors) + (the
+atmosphere's unmodelled change ``carrier_drift_sigma_mps`` × Δt)².
 
 Noise: σ_ρ² = a² (1 + 1/sin² E) · 10^((45 − C/N0)/10) (the C/N0 factor when ``cn0_weighting``, only below 45
 dB-Hz) + the broadcast orbit and clock variance + the broadcast models' residual, (0.3 iono)² + (0.1 tropo)²;
@@ -34,7 +41,9 @@ epochs, so that the σ stays honest where a filter would otherwise average a bia
 Receiver clock jumps (receivers that keep their clock within a millisecond of GPS time step it by 1 ms, 300 km
 of pseudorange) are found before solving in the single-point clock series and taken out of the pseudoranges
 (whole milliseconds where the step is one, else the step as estimated), counted in :attr:`RawGnssModel.clock_jumps`.
-The gate is the one rule of every measurement: a satellite whose 1-dof NIS exceeds the χ² quantile of
+A carrier difference needs no loss-of-lock or half-cycle flag and no invalid carrier between its epochs; a slip the
+receiver did not flag is screened on the epoch's residuals with their median (the clock increment) taken out and
+then gated. The gate is the one rule of every measurement: a satellite whose 1-dof NIS exceeds the χ² quantile of
 ``model.gnss.gate_probability`` is rejected at that epoch (a multipath burst, a wrong ephemeris).
 """
 from __future__ import annotations
