@@ -368,7 +368,7 @@ class _ChunkSolver:
                 point.insert(key, result.atPose3(key))
             elif c in (ord("b"), ord("c")):
                 point.insert(key, result.atConstantBias(key))
-            elif key == ANT(chain.last_raw):
+            elif c == ord("a"):               # the last raw epoch's antenna
                 point.insert(key, result.atPoint3(key))
             else:
                 point.insert(key, result.atVector(key))
