@@ -331,10 +331,10 @@ def test_carrier_difference_is_the_ekfs_model_and_the_truth(case):
     assert np.abs(r_true).max() < 0.05 and np.sqrt(np.mean(r_true ** 2)) < 0.02, r_true
 
 
-def test_carrier_factor_against_numerical_derivatives_and_a_slip_is_rejected(case):
-    """The carrier factor's four blocks (ANT and CLK now and then) are the derivatives of the shared model; a
-    cycle slip the receiver did not flag (10 cycles on one satellite) is rejected by the first-pass rule with the
-    epoch's median — the clock increment — taken out, and the rest stay."""
+def test_carrier_factor_is_the_model_and_unflagged_slips_are_rejected(case):
+    """The carrier factor on four variables (ANT and CLK now and then) is the shared model's ½‖W(z − h)‖²; cycle
+    slips the receiver did not flag are rejected — 50 cycles by the first-pass rule with the epoch's median (the
+    clock increment) taken out, 1 cycle by the gate at a solution — and the rest stay."""
     run, problem, model = case
     rg = model.raw
     e = _carrier_epoch(run, model)
@@ -350,28 +350,28 @@ def test_carrier_factor_against_numerical_derivatives_and_a_slip_is_rejected(cas
     for key, v in ((ANT(e), st.raw_ant_n[e]), (ANT(p), st.raw_ant_n[p]), (CLK(e), st.raw_clock[e]),
                    (CLK(p), st.raw_clock[p])):
         vals.insert(key, np.asarray(v, float))
-    lin = f.linearize(vals)
-    jf = gtsam.JacobianFactor(lin)
-    A, b = jf.jacobian()
     sig = rg.sig_cp[rows]
-    dims = {ANT(e): 3, ANT(p): 3, CLK(e): 2, CLK(p): 2}
-    cols, c = {}, 0
-    for key in jf.keys():
-        cols[key] = A[:, c:c + dims[key]] * sig[:, None]
-        c += dims[key]
 
     def h(ant_e=st.raw_ant_n[e], ant_p=st.raw_ant_n[p], ck=st.raw_clock[e], ckp=st.raw_clock[p]):
         return rg.carrier_model(rows, ant_e, ant_p, ck, ckp, st.raw_cal)[0]
 
-    assert np.allclose(b * sig, problem.raw.carrier_delta_m[rows] - h(), atol=1e-9)
-    for key, name in ((ANT(e), "ant_e"), (ANT(p), "ant_p"), (CLK(e), "ck"), (CLK(p), "ckp")):
-        x0 = {"ant_e": st.raw_ant_n[e], "ant_p": st.raw_ant_n[p], "ck": st.raw_clock[e], "ckp": st.raw_clock[p]}[name]
-        num = np.zeros((rows.size, len(x0)))
-        for i in range(len(x0)):
-            d = np.zeros(len(x0))
-            d[i] = 1e-3
-            num[:, i] = (h(**{name: x0 + d}) - h(**{name: x0 - d})) / 2e-3
-        assert np.allclose(cols[key], num, atol=1e-6), name
+    def model_error(**x):
+        r = (problem.raw.carrier_delta_m[rows] - h(**x)) / sig
+        return 0.5 * float(r @ r)
+
+    # the factor is ½‖W(z − h)‖² of the model to first order: at the linearization point, and moved by a few
+    # centimetres in each variable (second-order terms: |δA|²/ρ ~ 1e-10 m)
+    assert f.error(vals) == pytest.approx(model_error(), rel=1e-9)
+    rng = np.random.default_rng(8)
+    for _ in range(3):
+        d = {"ant_e": rng.normal(0, 0.05, 3), "ant_p": rng.normal(0, 0.05, 3), "ck": rng.normal(0, 0.05, 2),
+             "ckp": rng.normal(0, 0.05, 2)}
+        moved = gtsam.Values()
+        x = {"ant_e": st.raw_ant_n[e] + d["ant_e"], "ant_p": st.raw_ant_n[p] + d["ant_p"],
+             "ck": st.raw_clock[e] + d["ck"], "ckp": st.raw_clock[p] + d["ckp"]}
+        for key, name in ((ANT(e), "ant_e"), (ANT(p), "ant_p"), (CLK(e), "ck"), (CLK(p), "ckp")):
+            moved.insert(key, np.asarray(x[name], float))
+        assert f.error(moved) == pytest.approx(model_error(**x), rel=1e-6)
     # unflagged slips on two satellites: 50 cycles caught by the first pass even with the clock increment 30 m
     # off (the epoch's median), 1 cycle by the gate at a solution (the true states, the fitting clock)
     st.raw_clock[e, 0] = st.raw_clock[p, 0] + float(np.median(problem.raw.carrier_delta_m[rows] - (h() - (

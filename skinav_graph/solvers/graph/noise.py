@@ -99,9 +99,9 @@ def linear_factor(blocks: list[tuple[int, np.ndarray]], rhs: np.ndarray, sigmas:
     Exact for vector-space variables (points, vectors, biases) with any linearization point, because their
     local coordinates are plain differences; for poses it is the first-order model around ``linpoint``.
     """
-    model = diagonal(sigmas)
     if len(blocks) > 3:           # the wrapper's JacobianFactor takes at most three keys
-        return _linear_custom_factor(blocks, rhs, model, linpoint)
+        return _linear_factor_many(blocks, rhs, sigmas, linpoint)
+    model = diagonal(sigmas)
     args = []
     for key, A in blocks:
         args += [key, np.asarray(A, float)]
@@ -109,34 +109,27 @@ def linear_factor(blocks: list[tuple[int, np.ndarray]], rhs: np.ndarray, sigmas:
     return gtsam.LinearContainerFactor(jf, linpoint)
 
 
-def _accessor(values: gtsam.Values, key: int):
-    """The typed read of ``key`` (a Point3 or a Vector: what the linear factors' variables are)."""
-    try:
-        values.atPoint3(key)
-        return lambda v: v.atPoint3(key)
-    except RuntimeError:
-        return lambda v: v.atVector(key)
-
-
-def _linear_custom_factor(blocks, rhs, model, linpoint: gtsam.Values) -> gtsam.CustomFactor:
-    """:func:`linear_factor` on more than three vector-space variables, as a CustomFactor: error Σ A_i (x_i −
-    x_i⁰) − rhs, Jacobians A_i (the carrier differences, one per raw epoch: ~20 µs a linearization)."""
+def _linear_factor_many(blocks, rhs, sigmas, linpoint: gtsam.Values) -> gtsam.LinearContainerFactor:
+    """:func:`linear_factor` on more than three variables (the carrier's time difference: two epochs' antenna and
+    clock): its information AᵀA, Aᵀb, bᵀb (whitened) summed from pairwise HessianFactors into one
+    (``HessianFactor(graph)`` adds them up), then back to the equivalent JacobianFactor — native factors all the
+    way, where a Python CustomFactor cost 2× the solve (one callback per factor and linearization)."""
+    w = 1.0 / np.asarray(sigmas, float)
+    A = [np.asarray(a, float) * w[:, None] for _, a in blocks]
+    b = np.asarray(rhs, float) * w
     keys = [int(k) for k, _ in blocks]
-    A = [np.asarray(a, float) for _, a in blocks]
-    get = [_accessor(linpoint, k) for k in keys]
-    x0 = [np.asarray(g(linpoint), float) for g in get]
-    b = np.asarray(rhs, float)
-
-    def error(_factor, values, jacobians):
-        e = -b.copy()
-        for Ai, gi, x0i in zip(A, get, x0):
-            e += Ai @ (np.asarray(gi(values), float) - x0i)
-        if jacobians is not None:
-            for q, Ai in enumerate(A):
-                jacobians[q] = Ai
-        return e
-
-    return gtsam.CustomFactor(model, gtsam.KeyVector(keys), error)
+    g = gtsam.GaussianFactorGraph()
+    n = len(blocks)
+    zero = [(np.zeros((a.shape[1], a.shape[1])), np.zeros(a.shape[1])) for a in A]
+    full = [(a.T @ a, a.T @ b) for a in A]
+    for i in range(n):
+        for j in range(i + 1, n):
+            # each block's own information once: block i in its pair with i + 1, the last in its pair with n − 2
+            Gii, gi = full[i] if j == i + 1 else zero[i]
+            Gjj, gj = full[j] if (i, j) == (n - 2, n - 1) else zero[j]
+            g.add(gtsam.HessianFactor(keys[i], keys[j], Gii, A[i].T @ A[j], gi, Gjj, gj,
+                                      float(b @ b) if (i, j) == (0, 1) else 0.0))
+    return gtsam.LinearContainerFactor(gtsam.JacobianFactor(gtsam.HessianFactor(g)), linpoint)
 
 
 __all__ = ["X", "V", "B", "L", "Z", "D", "U", "ANT", "ARM", "CLK", "RAW_CAL", "TURN_ON", "OFFSET_GNSS", "MAG_CAL", "diagonal", "gaussian", "mestimator", "robust", "robust_weight",
