@@ -29,9 +29,10 @@ class GraphSettings:
                                        unit="m/sqrt(s)", range=(0.0, 1.0))
     max_iterations: int = setting(50, doc="Levenberg-Marquardt iteration limit per pass", range=(1, 1000))
     first_attempt_iterations: int = setting(
-        30, doc="graph_batch, graph_fixed_lag: iterations the first pass from dead reckoning may take; a start that "
+        15, doc="graph_batch, graph_fixed_lag: iterations the first pass from dead reckoning may take; a start that "
         "needs more is poor (no static phase, large turn-on biases: the dead-reckoned attitude drifts by tens of "
-        "degrees) and the solve starts again from the EKF's forward pass (clean runs take 3–10)", range=(1, 1000))
+        "degrees) and the solve starts again from the EKF's forward pass (clean runs take 3–10; a poor start "
+        "given 30 spent 16 s of a 437 s drive's 32 s before the restart)", range=(1, 1000))
     linear_solver: str = setting("auto", doc="linear solver of Levenberg-Marquardt: auto (multifrontal "
                                  "Cholesky, QR if it fails), cholesky or qr", choices=("auto", "cholesky", "qr"))
     relative_error_tol: float = setting(1e-5, doc="Levenberg-Marquardt relative error decrease to stop",
