@@ -145,7 +145,7 @@ def _raw_dim(model: GraphModel) -> int | None:
     return None if model.raw is None else model.raw.cal_dim
 
 
-def _marginals(graph, values, s: GraphSettings, ks, model: GraphModel, st: KeyframeStates):
+def solution_marginals(graph, values, s: GraphSettings, ks, model: GraphModel, st: KeyframeStates):
     """Joint marginals of the keyframes ``ks`` (and the calibration constants' into ``st``), and how they were
     found: ``cholesky`` (``Marginals``); ``isam2_qr`` where Cholesky finds the system indeterminate (QR copes
     with the nearly indeterminate); ``regularised`` (weak priors on every variable, ``common.regularised``) where
@@ -328,7 +328,7 @@ class _ChunkSolver:
         self.result = result
         if self.cov is not None:
             t0 = time.perf_counter()
-            cov, how = _marginals(graph, result, cfg, range(k0, s), m, st)
+            cov, how = solution_marginals(graph, result, cfg, range(k0, s), m, st)
             self.cov[k0:s] = cov
             self.info["marginals"].append(how)
             self.timings["marginals"] += time.perf_counter() - t0

@@ -27,7 +27,7 @@ from . import common as C
 from . import warm as W
 from .noise import ANT, CLK, MAG_CAL, RAW_CAL, B, D, V, X
 from .settings import GraphSettings
-from .batch import locate_offsets        # the same graph, solved in batch: where are the clocks?
+from .batch import solution_marginals, locate_offsets    # the same graph in batch: where are the clocks, the σ
 from .raw import RawWeights
 
 
@@ -247,13 +247,18 @@ def _solve_once(problem: Problem, settings: GraphSettings, progress, recentred: 
     handed = W.warm_of(model, st, est)
     if not final:
         return None, (st.time_offset_gnss_s, st.time_offset_mag_s), handed
-    notes: set = set()          # the fallbacks of the time offset's sensitivities
-    cov = (C.joint_marginals(isam, range(K), C.marginal_keys(model), isam.getFactorsUnsafe(), est, notes)
-           if settings.covariance else None)
-    C.calibration_marginals(model, isam, st)
-    if rg is not None and settings.covariance:
-        for e in rg.epochs:
-            st.raw_clock_cov[e] = isam.marginalCovariance(CLK(int(e)))
+    notes: set = set()          # the fallbacks of the marginals and the time offset's sensitivities
+    if settings.covariance:
+        # the covariance from the batch Marginals of iSAM2's own factors at its estimate (the batch solver's
+        # rule, Cholesky -> QR -> regularised): iSAM2's Bayes tree, ordered for incremental updates, made a
+        # marginal per keyframe cost up to seconds and gigabytes on a long drive (> 8 min, 3.4 GB; the batch
+        # Marginals of the same graph: 1.4 s)
+        cov, how = solution_marginals(isam.getFactorsUnsafe(), est, settings, range(K), model, st)
+        first, *more = how.split("+")
+        notes.update(([] if first == "cholesky" else [f"marginals_{first}"]) + more)
+    else:
+        cov = None
+        C.calibration_marginals(model, isam, st)
     timings["marginals"] = time.perf_counter() - t1
     details = {"updates": n_updates, "isam2_update": settings.isam2_update, "mag_regates": regated,
                "velocity_refits": refits, "start": "prediction" if warm is None else "warm"}
