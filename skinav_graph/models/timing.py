@@ -208,6 +208,9 @@ def solve_recentred(solve_once, problem, locate=None, warm=None):
     if not estimating:
         return solve_once(problem, 0, True, warm)[0]
     t0 = time.perf_counter()
+    start = problem.coarse_start_s() if warm is None else None
+    if start is not None:           # the coarse alignment's offset, recorded but not applied: begin there
+        problem = problem.recentred(start, 0.0)
     find = solve_once if locate is None else locate
     _, est, warm = find(problem, 0, False, warm)
     n = 0

@@ -25,6 +25,7 @@ from ..models.imu import filled_samples, repair_imu, unknown_imu
 from ..models.timing import recentred, shifted_run
 from ..core.errors import ConfigError
 from ..data.solution import Calibration
+from .clock_alignment import METADATA_KEY as ALIGNMENT_KEY
 
 if TYPE_CHECKING:
     from ..models.raw_gnss import RawGnssModel
@@ -111,6 +112,21 @@ class Problem:
         if field_error is not None and self.mag is not None:
             kw["local_field"] = self.mag.field_summary(field_error[0], field_error[1])
         return Calibration(recentred=recentred, bound_hit=bound_hit, **kw)
+
+    def coarse_start_s(self) -> float | None:
+        """Where the fine IMU–GNSS offset estimate should start: the coarse alignment's offset
+        (:mod:`.clock_alignment`) where it was found but not applied (within the fine estimate's reach), is well
+        determined (beyond 3σ) and large enough to need recentring — on a real drive 85 ± 10 ms off its
+        configured offset, three recentring solves, where starting there needs one. None otherwise."""
+        tm = self.timing
+        a = self.run.metadata.get(ALIGNMENT_KEY)
+        if tm is None or not tm.estimate_gnss or tm.applied_gnss_s != 0.0 or not isinstance(a, dict) or \
+                a.get("applied", True) or a.get("drift_estimated") or a.get("drift_ppm", 0.0) != 0.0:
+            return None
+        off, sig = float(a.get("offset_s", 0.0)), float(a.get("offset_sigma_s", math.inf))
+        if not (math.isfinite(off) and abs(off) > max(3.0 * sig, tm.settings.recentre_s)):
+            return None
+        return float(tm.clip(off)[0])
 
     def recentred(self, gnss_offset_s: float, mag_offset_s: float) -> "Problem":
         """The same problem on IMU and magnetometer stamps shifted by these time offsets (:mod:`.models.timing`),

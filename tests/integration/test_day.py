@@ -89,7 +89,7 @@ def test_day_command_finds_solves_and_indexes_the_runs(day_folder, tmp_path, cap
 
 
 def test_gpx_day_is_indexed_from_the_track(tmp_path):
-    from test_io_gpx import HEAD, pt, trk
+    from helpers.gpx_files import HEAD, pt, trk
     pts = [pt(45.9, -74.27, f"2022-12-24T14:{m:02d}:{s:02d}Z", 300.0, 5, 0.0, 0) for m in range(0, 1) for s in range(0, 40)]
     lat = 45.9 - np.arange(60) * 8.0 / 111_000
     pts += [pt(la, -74.27, f"2022-12-24T14:{(40 + i) // 60:02d}:{(40 + i) % 60:02d}Z", 300.0 - 2.0 * (i + 1), 5, 8.0, 180)

@@ -9,19 +9,7 @@ import pytest
 from skinav_graph.core.errors import InputFileError
 from skinav_graph.io.gpx import GpxOptions, read_gpx
 
-HEAD = '<?xml version="1.0" encoding="UTF-8"?>\n<gpx version="1.1" creator="t" xmlns="http://www.topografix.com/GPX/1/1">\n'
-
-
-def pt(lat, lon, time, h, pdop=None, speed=None, course=None, ele=False):
-    extra = (f"<pdop>{pdop}</pdop>" if pdop is not None else "") + \
-            (f"<courseDeg>{course}</courseDeg>" if course is not None else "") + \
-            (f"<speedMetric>{speed}</speedMetric>" if speed is not None else "")
-    hh = f"<ele>{h}</ele>" if ele else f"<geoidheight>{h}</geoidheight>"
-    return f'<trkpt lat="{lat}" lon="{lon}">{hh}<time>{time}</time>{extra}</trkpt>\n'
-
-
-def trk(name, kind, pts):
-    return f"<trk><name>{name}</name><number>1</number><type>{kind}</type><trkseg>\n{''.join(pts)}</trkseg></trk>\n"
+from helpers.gpx_files import HEAD, pt, trk
 
 
 def test_skiapp_style_file_reads_back_exactly(tmp_path):
