@@ -696,7 +696,7 @@ class Realignment(FilterMeasurement):
         return [Group(self.kind, tj, nu, H, np.where(keep, lam, 1.0), None, record=False)]
 
 
-def raw_events(ctx) -> dict[int, list[tuple[int, float]]]:
+def _raw_events(ctx) -> dict[int, list[tuple[int, float]]]:
     """{IMU sample: [(raw epoch index, dt_off)]}: each raw GNSS epoch at the IMU sample nearest it."""
     raw, t, start, n = ctx.problem.raw, ctx.t, ctx.start, len(ctx.t)
     half = 0.5 * float(np.median(np.diff(t)))
@@ -718,7 +718,7 @@ class _PerSatellite(FilterMeasurement):
     values = variances = gate = ""            # RawGnssModel attribute names
 
     def __init__(self, ctx):
-        self.events = raw_events(ctx)
+        self.events = _raw_events(ctx)
 
     def event_samples(self) -> set[int]:
         return set(self.events)
@@ -787,10 +787,8 @@ class Carrier(FilterMeasurement):
         return problem.raw is not None and bool(np.isfinite(problem.raw.carrier_delta_m).any())
 
     def __init__(self, ctx):
-        self.events = raw_events(ctx)
+        self.events = _raw_events(ctx)
         self.at = {e: (j, off) for j, evs in self.events.items() for e, off in evs}
-        raw = ctx.problem.raw
-        self.epoch_of_row = np.repeat(np.arange(len(raw)), raw.epoch_stop - raw.epoch_start)
 
     def event_samples(self) -> set[int]:
         return set(self.events)
@@ -803,7 +801,7 @@ class Carrier(FilterMeasurement):
             rows = np.array([r for r in raw.rows(e) if math.isfinite(z[r])], int)
             if not rows.size:
                 continue
-            p = int(self.epoch_of_row[raw.carrier_prev_row[rows[0]]])
+            p = int(raw.carrier_prev_epoch[rows[0]])
             if p not in self.at or not ctx.start <= self.at[p][0] < j:
                 continue
             j_p, dt_p = self.at[p]

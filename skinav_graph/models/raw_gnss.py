@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -115,6 +116,17 @@ class RawGnssModel:
 
     def rows(self, e: int) -> range:
         return range(int(self.epoch_start[e]), int(self.epoch_stop[e]))
+
+    @cached_property
+    def epoch_of_row(self) -> np.ndarray:
+        """(M,) the epoch of each row."""
+        return np.repeat(np.arange(len(self.t_s)), self.epoch_stop - self.epoch_start)
+
+    @cached_property
+    def carrier_prev_epoch(self) -> np.ndarray:
+        """(M,) the epoch of each row's carrier difference began at (−1: none)."""
+        prev = self.carrier_prev_row
+        return np.where(prev >= 0, self.epoch_of_row[np.maximum(prev, 0)], -1)
 
     def satellites_per_epoch(self) -> np.ndarray:
         return (self.epoch_stop - self.epoch_start).astype(int)

@@ -179,20 +179,29 @@ def raw_model():
     return m, problem
 
 
+V0 = np.array([14.0, -6.0, 4.0])
+
+
+def _raw_state(m, problem, seed: int):
+    """(pos0, x, xb): a moving state of the raw model's run, every error state small and random, the clock, the
+    frame offset and the time offset set."""
+    frame = problem.run.frame
+    pos0 = frame.to_n(*frame.to_geodetic(np.array([120.0, -40.0, 15.0])))
+    x = state_tuple(from_n(frame, pos0, V0, R_from_euler(np.radians([35.0, -15.0, 140.0]))))
+    xb = np.zeros(m.n)
+    xb[9:] = np.random.default_rng(seed).standard_normal(m.n - 9) * 1e-3
+    xb[m.clk], xb[m.clk + 1] = 3500.0, -60.0
+    xb[m.off:m.off + 3] = [1.5, -2.0, 0.7]
+    xb[m.dtg] = 0.03
+    return pos0, x, xb
+
+
 @pytest.mark.parametrize("kind", ["pseudorange", "range_rate"])
 @pytest.mark.slow
 def test_raw_gnss_jacobians_match_numerical_derivatives(raw_model, kind):
     m, problem = raw_model
     raw = problem.raw
-    rng = np.random.default_rng(4)
-    pos0 = problem.run.frame.to_n(*problem.run.frame.to_geodetic(np.array([120.0, -40.0, 15.0])))
-    x = state_tuple(from_n(problem.run.frame, pos0, np.array([14.0, -6.0, 4.0]),
-                           R_from_euler(np.radians([35.0, -15.0, 140.0]))))
-    xb = np.zeros(m.n)
-    xb[9:] = rng.standard_normal(m.n - 9) * 1e-3
-    xb[m.clk], xb[m.clk + 1] = 3500.0, -60.0
-    xb[m.off:m.off + 3] = [1.5, -2.0, 0.7]
-    xb[m.dtg] = 0.03
+    _, x, xb = _raw_state(m, problem, 4)
     rows = np.array(list(raw.rows(len(raw.t_s) // 2)))
     omega_m = np.array([1.1, -0.5, 0.8])
 
@@ -225,17 +234,11 @@ def test_carrier_jacobian_matches_numerical_derivatives(raw_model):
     m, problem = raw_model
     raw = problem.raw
     assert m.clk_prev is not None
-    rng = np.random.default_rng(6)
-    frame = problem.run.frame
-    pos0 = frame.to_n(*frame.to_geodetic(np.array([120.0, -40.0, 15.0])))
-    v0 = np.array([14.0, -6.0, 4.0])
-    x = state_tuple(from_n(frame, pos0, v0, R_from_euler(np.radians([35.0, -15.0, 140.0]))))
-    xp = state_tuple(from_n(frame, pos0 - 0.5 * v0, v0 - np.array([1.0, 2.0, 0.0]),
+    pos0, x, xb = _raw_state(m, problem, 6)
+    v0 = V0
+    xp = state_tuple(from_n(problem.run.frame, pos0 - 0.5 * v0, v0 - np.array([1.0, 2.0, 0.0]),
                             R_from_euler(np.radians([30.0, -12.0, 120.0]))))
-    xb = np.zeros(m.n)
-    xb[9:] = rng.standard_normal(m.n - 9) * 1e-3
-    xb[m.clk], xb[m.clk_prev], xb[m.clk + 1] = 3500.0, 3470.0, -60.0
-    xb[m.dtg] = 0.03
+    xb[m.clk_prev] = 3470.0
     e = next(e for e in range(1, len(raw.t_s)) if np.isfinite(raw.carrier_delta_m[list(raw.rows(e))]).sum() >= 4)
     rows = np.array([r for r in raw.rows(e) if np.isfinite(raw.carrier_delta_m[r])])
     interval = 0.5

@@ -41,7 +41,7 @@ from itertools import chain
 import numpy as np
 
 from ...models.error_state import ErrorModel, R_of, apply_correction, sensor_correction
-from ...models.measurements import Group, filter_measurements, raw_events
+from ...models.measurements import Group, filter_measurements
 from ...models.strapdown import from_n, state_tuple, step_tuple
 from ...problem.alignment import static_intervals
 from ...problem.problem import Problem
@@ -108,9 +108,10 @@ class ForwardFilter:
         self.transition = Transition(model)
         self.static_spans = static_intervals(problem.static_mask, self.t)
         self.measurements = filter_measurements(self)
-        # the samples after whose updates the clock clone takes the clock (the raw epochs)
-        self.clone_after = set(raw_events(self)) if model.clk_prev is not None else set()
         self.by_kind = {mm.kind: mm for mm in self.measurements}
+        # the samples after whose updates the clock clone takes the clock: the carrier's epochs (the model has
+        # the clone exactly when the run has carrier differences)
+        self.clone_after = self.by_kind["carrier"].event_samples() if model.clk_prev is not None else set()
         mag = self.by_kind.get("mag")
         self.mag_ev = mag.ev if mag is not None else np.zeros((0, 3))
         self._epochs()

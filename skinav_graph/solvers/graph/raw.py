@@ -121,12 +121,11 @@ class RawGraph:
         self.sig_rr = np.sqrt(raw.var_rr_m2ps2)
         self.has_pr = np.isfinite(raw.pseudorange_m) & bool(raw.use_pseudorange)
         self.has_rr = np.isfinite(raw.range_rate_mps)
-        self.epoch_of_row = np.repeat(np.arange(E), raw.epoch_stop - raw.epoch_start)
+        self.epoch_of_row = raw.epoch_of_row
         self.sig_cp = np.sqrt(raw.var_cp_m2)
         self.dt_cp = np.full(len(raw.sat), np.nan)     # the carrier difference's interval (s)
         has_prev = raw.carrier_prev_row >= 0
-        self.dt_cp[has_prev] = raw.t_s[self.epoch_of_row[has_prev]] - raw.t_s[
-            self.epoch_of_row[raw.carrier_prev_row[has_prev]]]
+        self.dt_cp[has_prev] = raw.t_s[self.epoch_of_row[has_prev]] - raw.t_s[raw.carrier_prev_epoch[has_prev]]
         self.n_isb = raw.n_isb
         self.offset = bool(raw.estimate_frame_offset)
         rs = raw.settings
@@ -332,7 +331,7 @@ class RawGraph:
         rows = self.rows_of(e, self.has_cp, w)
         if not rows.size:
             return None
-        p = int(self.epoch_of_row[self.raw.carrier_prev_row[rows[0]]])
+        p = int(self.raw.carrier_prev_epoch[rows[0]])
         h, u_e, u_p = self.carrier_model(rows, st.raw_ant_n[e], st.raw_ant_n[p], st.raw_clock[e], st.raw_clock[p],
                                          st.raw_cal)
         rhs = self.raw.carrier_delta_m[rows] - h
@@ -378,7 +377,7 @@ class RawGraph:
         q = self.has_cp[rows]
         if q.any():
             rq = rows[q]
-            pe = self.epoch_of_row[raw.carrier_prev_row[rq]]
+            pe = raw.carrier_prev_epoch[rq]
             ok = np.isfinite(st.raw_clock[pe]).all(axis=1)
             rq, pe = rq[ok], pe[ok]
             if rq.size:
